@@ -1,0 +1,44 @@
+"""Pieces shared by the laws: boundary-layer saturation, anti-windup, dead-zone inverse."""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+
+@njit(cache=True)
+def sat(x):
+    """Unit saturation: x clipped to [-1, 1] (the paper's sat(.))."""
+    return min(max(x, -1.0), 1.0)
+
+
+@njit(cache=True)
+def integrate_allowed(command, limit, push):
+    """Conditional-integration anti-windup.
+
+    ``push`` is the sign of the change the integrator's next step would make to the command.
+    Integration stops while the unsaturated ``command`` is beyond ``limit`` and the step would
+    push it further out; it resumes as soon as it would pull the command back.
+    """
+    if command >= limit and push > 0.0:
+        return False
+    if command <= -limit and push < 0.0:
+        return False
+    return True
+
+
+@njit(cache=True)
+def dead_zone_inverse(xv_d, u_vr, u_vs, k_vr, k_vs, width):
+    """Smooth inverse of the valve dead zone (paper eqs. 12-14, corrected; Tao & Kokotovic).
+
+    ``xv_d`` is the desired spool opening [fraction of full]. Returns the command [V]
+    ``(xv_d/k_vs + u_vs) chi + (xv_d/k_vr + u_vr) (1 - chi)`` with
+    ``chi = (1 + tanh(xv_d / (k_vs width))) / 2``; ``width`` [V] is the smoothing band. With
+    ``width = 0`` chi is the paper's hard switch (eq. 13).
+    """
+    if width > 0.0:
+        chi = 0.5 * (1.0 + math.tanh(xv_d / (k_vs * width)))
+    else:
+        chi = 1.0 if xv_d >= 0.0 else 0.0
+    return (xv_d / k_vs + u_vs) * chi + (xv_d / k_vr + u_vr) * (1.0 - chi)

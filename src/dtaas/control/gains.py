@@ -1,0 +1,185 @@
+"""Gain sets: TOML files in the units the paper's gains are read in (mm and V), converted to
+SI for the laws. Two ship in ``dtaas/data/gains``: ``paper`` (default) and ``tuned``.
+
+Each key's unit and meaning is in :data:`SCHEMA`; docs/paper-deviations.md explains the
+choices that complete the paper.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import InputError
+from ..params import Params, read_toml
+from .layout import (G_ADD_DIST, G_ADD_SURFACE, G_ALPHA, G_BETA, G_CENTRE_RATE, G_DZ_WIDTH,
+                     G_E_SCALE, G_EPS, G_GAMMA, G_K1, G_K2, G_K3, G_KD, G_KI, G_KP, G_MAX_NODES,
+                     G_MERGE_DIST, G_P_MAX, G_PHI, G_SIGMA, G_TF, G_USE_DZ, G_USE_RBF,
+                     G_V_SCALE, G_WATCHDOG, G_WIDTH, G_X_MARGIN, KINDS, N_GAINS,
+                     RBF_MAX_NODES)
+
+MM = 1.0e-3
+
+
+@dataclass(frozen=True)
+class Gain:
+    """One gain: its slot in the vector, unit as written in the file, factor to SI, meaning.
+
+    ``lo``/``hi`` bound the file value (exclusive lower bound unless ``lo_closed``).
+    """
+    slot: int
+    unit: str
+    to_si: float | str
+    doc: str
+    lo: float = 0.0
+    hi: float = math.inf
+    lo_closed: bool = False
+    boolean: bool = False
+
+
+_SURFACE = {
+    "k1": Gain(G_K1, "1/s", 1.0, "integral coefficient of the surface s = e + k1 int(e)"),
+    "k2": Gain(G_K2, "1/s", 1.0, "reaching-law gain"),
+    "k3": Gain(G_K3, "1/s", 1.0, "surface feedback gain"),
+    "eps": Gain(G_EPS, "mm/s", MM, "switching gain of the boundary-layer term"),
+    "phi": Gain(G_PHI, "mm", MM, "boundary-layer width of sat(s/phi)"),
+}
+SCHEMA: dict[str, dict[str, Gain]] = {
+    "safety": {
+        "watchdog_time": Gain(G_WATCHDOG, "s", "samples", "a measurement unchanged bit for bit "
+                              "for this long is stale (0: off)", lo_closed=True),
+        "position_margin": Gain(G_X_MARGIN, "mm", MM, "a position beyond the stroke by more "
+                                "than this is out of range"),
+    },
+    "pid": {
+        "kp": Gain(G_KP, "V/mm", 1.0 / MM, "proportional gain"),
+        "ki": Gain(G_KI, "V/(mm s)", 1.0 / MM, "integral gain", lo_closed=True),
+        "kd": Gain(G_KD, "V s/mm", 1.0 / MM, "derivative gain (on the measurement)",
+                   lo_closed=True),
+        "derivative_filter": Gain(G_TF, "s", 1.0, "time constant of the derivative filter"),
+    },
+    "smc": dict(_SURFACE),
+    "asmc": {
+        **_SURFACE,
+        "k2": Gain(G_K2, "1/(mm^beta s)", "beta", "power-rate reaching gain, k2 |s|^beta s"),
+        "eps": Gain(G_EPS, "mm^(1-alpha)/s", "alpha", "power-rate switching gain, "
+                    "eps |s|^alpha sat(s/phi)"),
+        "alpha": Gain(G_ALPHA, "-", 1.0, "exponent of the switching term", hi=1.0),
+        "beta": Gain(G_BETA, "-", 1.0, "exponent of the reaching term", hi=1.0),
+        "dead_zone_width": Gain(G_DZ_WIDTH, "V", 1.0, "smoothing of the dead-zone inverse "
+                                "(0: the paper's hard switch, eq. 13)", lo_closed=True),
+        "gamma": Gain(G_GAMMA, "1/s^2", 1.0, "adaptation rate of the RBF weights",
+                      lo_closed=True),
+        "sigma": Gain(G_SIGMA, "1/s", 1.0, "sigma-modification leakage of the weights",
+                      lo_closed=True),
+        "error_scale": Gain(G_E_SCALE, "mm", MM, "normalisation of the error input"),
+        "velocity_scale": Gain(G_V_SCALE, "mm/s", MM, "normalisation of the reference "
+                               "velocity input"),
+        "width": Gain(G_WIDTH, "-", 1.0, "Gaussian width b of every node (normalised input)"),
+        "add_distance": Gain(G_ADD_DIST, "-", 1.0, "a node is added when the input is "
+                             "farther than this from every centre"),
+        "add_surface": Gain(G_ADD_SURFACE, "mm", MM, "... and |s| exceeds this",
+                            lo_closed=True),
+        "merge_distance": Gain(G_MERGE_DIST, "-", 1.0, "centres closer than this merge "
+                               "(paper's omega_1)", lo_closed=True),
+        "centre_rate": Gain(G_CENTRE_RATE, "-", 1.0, "per-sample step of the nearest "
+                            "centre toward the input", lo_closed=True, hi=1.0),
+        "max_nodes": Gain(G_MAX_NODES, "-", 1.0, f"cap on the node count "
+                          f"(at most {RBF_MAX_NODES})", lo=1.0, lo_closed=True,
+                          hi=RBF_MAX_NODES),
+        "dead_zone_compensation": Gain(G_USE_DZ, "-", 1.0, "use the dead-zone inverse",
+                                       boolean=True),
+        "observer": Gain(G_USE_RBF, "-", 1.0, "use the RBF observer", boolean=True),
+    },
+}
+BUILTIN = ("paper", "tuned")
+
+
+@dataclass(frozen=True)
+class GainSet:
+    """A named gain set: ``values[section][key]`` in the file's units."""
+    name: str
+    values: dict[str, dict[str, Any]]
+
+    def vector(self, controller: str, params: Params) -> np.ndarray:
+        """SI gains vector of one controller; the safety block uses the sensor range and Ts."""
+        if controller not in KINDS:
+            raise InputError(f"unknown controller {controller!r}; allowed: {', '.join(KINDS)}")
+        g = np.zeros(N_GAINS)
+        merged = {**self.values["safety"], **self.values[controller]}
+        schema = {**SCHEMA["safety"], **SCHEMA[controller]}
+        for key, spec in schema.items():
+            g[spec.slot] = _to_si(spec, merged[key], merged, params)
+        g[G_P_MAX] = params.sensors.pressure_range
+        return g
+
+
+def _to_si(spec: Gain, value: Any, section: dict[str, Any], params: Params) -> float:
+    value = float(value)
+    if spec.to_si == "samples":
+        return math.floor(value / params.simulation.sample_time + 0.5)
+    if spec.to_si == "alpha":       # eps |s|^alpha with s in mm -> SI
+        return value * MM ** (1.0 - section["alpha"])
+    if spec.to_si == "beta":        # k2 |s|^beta s with s in mm -> SI
+        return value * MM ** (-section["beta"])
+    return value * spec.to_si
+
+
+def _validate(values: Any, where: str) -> dict[str, dict[str, Any]]:
+    if not isinstance(values, dict):
+        raise InputError(f"{where}: expected tables [safety], [pid], [smc], [asmc]")
+    out = {}
+    for section, schema in SCHEMA.items():
+        table = values.get(section)
+        if not isinstance(table, dict):
+            raise InputError(f"{where}: missing table [{section}]")
+        unknown = set(table) - set(schema)
+        if unknown:
+            raise InputError(f"{where}: unknown key {section}.{sorted(unknown)[0]}; allowed: "
+                             f"{', '.join(schema)}")
+        missing = [k for k in schema if k not in table]
+        if missing:
+            raise InputError(f"{where}: missing key {section}.{missing[0]} "
+                             f"[{schema[missing[0]].unit}]")
+        for key, spec in schema.items():
+            out.setdefault(section, {})[key] = _check_gain(where, section, key, table[key], spec)
+    extra = set(values) - set(SCHEMA) - {"description", "method"}
+    if extra:
+        raise InputError(f"{where}: unknown table [{sorted(extra)[0]}]; allowed: "
+                         f"{', '.join(SCHEMA)}")
+    return out
+
+
+def _check_gain(where: str, section: str, key: str, value: Any, spec: Gain) -> Any:
+    name = f"{section}.{key}"
+    if spec.boolean:
+        if not isinstance(value, bool):
+            raise InputError(f"{where}: {name} = {value!r} is not allowed; expected true or false")
+        return value
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if ok:
+        ok = (value >= spec.lo if spec.lo_closed else value > spec.lo) and value <= spec.hi
+    if not ok:
+        bound = ">=" if spec.lo_closed else ">"
+        upper = f" and <= {spec.hi:g}" if math.isfinite(spec.hi) else ""
+        raise InputError(f"{where}: {name} = {value!r} is not allowed; expected a finite "
+                         f"number {bound} {spec.lo:g}{upper} [{spec.unit}]")
+    if key == "max_nodes" and not float(value).is_integer():
+        raise InputError(f"{where}: {name} = {value!r} is not allowed; expected an integer")
+    return value
+
+
+def load_gains(name_or_path: str | Path = "paper") -> GainSet:
+    """A built-in gain set by name (``paper``, ``tuned``) or a TOML file of the same shape."""
+    if str(name_or_path) in BUILTIN:
+        name = str(name_or_path)
+        text = resources.files("dtaas").joinpath("data", "gains", f"{name}.toml").read_text("utf-8")
+        return GainSet(name, _validate(tomllib.loads(text), f"built-in gains {name!r}"))
+    path = Path(name_or_path)
+    return GainSet(path.stem, _validate(read_toml(path, "gain"), f"gain file {path}"))

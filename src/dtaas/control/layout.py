@@ -1,0 +1,41 @@
+"""Flat layouts of controller state, gains and design model, shared by the compiled laws.
+
+Each controller instance (one cylinder) owns a float64 state vector of N_STATE entries and a
+gains vector; this module is the only place that knows their indices.
+"""
+
+# --- kinds ----------------------------------------------------------------------------------
+PID, SMC, ASMC = 0, 1, 2
+KINDS = {"pid": PID, "smc": SMC, "asmc": ASMC}
+
+# --- state vector -----------------------------------------------------------------------------
+(S_FAULT, S_FAULT_CODE, S_LAST_X, S_LAST_P1, S_LAST_P2, S_STALE, S_SURFACE, S_DHAT, S_NODES,
+ S_INTEG, S_DFILT, S_XPREV, S_STARTED, S_U) = range(14)
+RBF_MAX_NODES = 40
+RBF_DIM = 3                                    # network input: error, reference velocity, load p
+S_CENTRES = 16                                 # RBF_MAX_NODES x RBF_DIM centres
+S_WEIGHTS = S_CENTRES + RBF_MAX_NODES * RBF_DIM
+N_STATE = S_WEIGHTS + RBF_MAX_NODES
+
+# fault codes (diagnostics)
+FAULT_NONE, FAULT_NONFINITE, FAULT_RANGE, FAULT_STALE = 0, 1, 2, 3
+FAULT_NAMES = {FAULT_NONE: "none", FAULT_NONFINITE: "non-finite measurement",
+               FAULT_RANGE: "measurement out of range", FAULT_STALE: "stale measurement"}
+
+# --- gains vector: safety block, then the law's own gains (SI units) ---------------------------
+G_WATCHDOG, G_X_MARGIN, G_P_MAX = range(3)     # samples, m, Pa
+G0 = 3
+# PID
+G_KP, G_KI, G_KD, G_TF = G0, G0 + 1, G0 + 2, G0 + 3
+# SMC and ASMC share the surface and the linear terms
+G_K1, G_K2, G_K3, G_EPS, G_PHI = G0, G0 + 1, G0 + 2, G0 + 3, G0 + 4
+# ASMC only
+(G_ALPHA, G_BETA, G_DZ_WIDTH, G_GAMMA, G_SIGMA, G_E_SCALE, G_V_SCALE, G_WIDTH, G_ADD_DIST,
+ G_ADD_SURFACE, G_MERGE_DIST, G_CENTRE_RATE, G_MAX_NODES, G_USE_DZ, G_USE_RBF) = range(G0 + 5,
+                                                                                      G0 + 20)
+N_GAINS = G0 + 20
+
+# --- design model vector (nominal parameters only) ----------------------------------------------
+(DM_A1, DM_A2, DM_N, DM_M, DM_PS, DM_PT, DM_KFLOW, DM_KVR, DM_KVS, DM_UVR, DM_UVS, DM_ULIM,
+ DM_CI, DM_L, DM_G_FLOOR) = range(15)
+N_DESIGN = 15

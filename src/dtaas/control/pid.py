@@ -1,0 +1,32 @@
+"""PID (paper sec. 4.1) with saturation, conditional-integration anti-windup and a filtered
+derivative on the measurement (no derivative kick on reference steps)."""
+
+from __future__ import annotations
+
+from numba import njit
+
+from .common import integrate_allowed
+from .layout import (DM_ULIM, G_KD, G_KI, G_KP, G_TF, S_DFILT, S_INTEG, S_STARTED, S_SURFACE,
+                     S_XPREV)
+
+
+@njit(cache=True)
+def pid_update(st, g, d, x, xr, dt):
+    """One sample: position x and reference xr [m] -> command [V], unsaturated.
+
+    ``u = kP e + kI integral(e) - kD dx_f/dt`` with ``e = xr - x``; kP [V/m], kI [V/(m s)],
+    kD [V s/m]; the derivative filter has time constant G_TF [s] (first order, backward Euler).
+    """
+    if st[S_STARTED] == 0.0:
+        st[S_XPREV] = x
+        st[S_DFILT] = 0.0
+        st[S_STARTED] = 1.0
+    e = xr - x
+    a = dt / (g[G_TF] + dt)
+    st[S_DFILT] += a * ((x - st[S_XPREV]) / dt - st[S_DFILT])
+    st[S_XPREV] = x
+    u = g[G_KP] * e + g[G_KI] * st[S_INTEG] - g[G_KD] * st[S_DFILT]
+    if integrate_allowed(u, d[DM_ULIM], g[G_KI] * e):
+        st[S_INTEG] += e * dt
+    st[S_SURFACE] = e
+    return u

@@ -1,0 +1,96 @@
+"""Improved RBF network of the ASMC's observer (paper eqs. 15-19, corrected).
+
+Gaussian nodes ``h_j = exp(-||z - c_j||^2 / (2 b^2))`` (eq. 16 with the squared norm) over a
+normalised input ``z``; output ``f1_hat = W' h`` (eq. 19). The network is resource-allocating
+(Platt 1991; MRAN, Lu et al. 1997): a node is added at ``z`` with zero weight when ``z`` is
+farther than ``add_dist`` from every centre while ``|s|`` exceeds ``add_surface``, up to
+``max_nodes``; the nearest centre (the paper's ``l1 = argmin_j ||x - c_j||``) moves toward the
+sample; two centres closer than ``merge_dist`` (the paper's omega_1) merge into their mean
+(eq. 17) and their weights add, so the output does not jump.
+Weights follow the sigma-modified law ``dW/dt = gamma s h - sigma W`` (eq. 35, corrected).
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from .layout import (G_ADD_DIST, G_ADD_SURFACE, G_CENTRE_RATE, G_GAMMA, G_MAX_NODES,
+                     G_MERGE_DIST, G_SIGMA, G_WIDTH, RBF_DIM, S_CENTRES, S_NODES, S_WEIGHTS)
+
+
+@njit(cache=True)
+def _dist2(st, j, z0, z1, z2):
+    o = S_CENTRES + j * RBF_DIM
+    a, b, c = z0 - st[o], z1 - st[o + 1], z2 - st[o + 2]
+    return a * a + b * b + c * c
+
+
+@njit(cache=True)
+def _nearest(st, n, z0, z1, z2):
+    best, best_d2 = -1, math.inf
+    for j in range(n):
+        d2 = _dist2(st, j, z0, z1, z2)
+        if d2 < best_d2:
+            best, best_d2 = j, d2
+    return best, best_d2
+
+
+@njit(cache=True)
+def _remove(st, j, n):
+    """Delete node j by moving the last node (n - 1) into its place."""
+    last = n - 1
+    for c in range(RBF_DIM):
+        st[S_CENTRES + j * RBF_DIM + c] = st[S_CENTRES + last * RBF_DIM + c]
+        st[S_CENTRES + last * RBF_DIM + c] = 0.0
+    st[S_WEIGHTS + j] = st[S_WEIGHTS + last]
+    st[S_WEIGHTS + last] = 0.0
+
+
+@njit(cache=True)
+def rbf_step(st, g, z0, z1, z2, s, dt, adapt):
+    """Estimate ``f1_hat`` [m/s] at input z, then grow, adapt, move and merge the network."""
+    n = int(st[S_NODES])
+    # growth (resource allocation)
+    near, d2 = _nearest(st, n, z0, z1, z2)
+    if n < int(g[G_MAX_NODES]) and (n == 0 or (d2 > g[G_ADD_DIST] ** 2
+                                               and abs(s) > g[G_ADD_SURFACE])):
+        o = S_CENTRES + n * RBF_DIM
+        st[o], st[o + 1], st[o + 2] = z0, z1, z2
+        st[S_WEIGHTS + n] = 0.0
+        near = n
+        n += 1
+    # output and sigma-modified weight adaptation, one pass
+    inv2b2 = 0.5 / (g[G_WIDTH] * g[G_WIDTH])
+    f_hat = 0.0
+    for j in range(n):
+        h = math.exp(-_dist2(st, j, z0, z1, z2) * inv2b2)
+        w = st[S_WEIGHTS + j]
+        f_hat += w * h
+        if adapt:
+            st[S_WEIGHTS + j] = w + dt * (g[G_GAMMA] * s * h - g[G_SIGMA] * w)
+    # the winning centre moves toward the sample
+    o = S_CENTRES + near * RBF_DIM
+    r = g[G_CENTRE_RATE]
+    st[o] += r * (z0 - st[o])
+    st[o + 1] += r * (z1 - st[o + 1])
+    st[o + 2] += r * (z2 - st[o + 2])
+    # merge the winner with any node closer than merge_dist (eq. 17), weights summed
+    m2 = g[G_MERGE_DIST] ** 2
+    j = 0
+    while j < n:
+        if j != near and _dist2(st, j, st[o], st[o + 1], st[o + 2]) < m2:
+            oj = S_CENTRES + j * RBF_DIM
+            for c in range(RBF_DIM):
+                st[o + c] = 0.5 * (st[o + c] + st[oj + c])
+            st[S_WEIGHTS + near] += st[S_WEIGHTS + j]
+            if near == n - 1:          # the winner is about to be moved into slot j
+                near = j
+            _remove(st, j, n)
+            n -= 1
+            o = S_CENTRES + near * RBF_DIM
+        else:
+            j += 1
+    st[S_NODES] = n
+    return f_hat

@@ -1,0 +1,128 @@
+"""Tracking metrics of scenarios.md: pure functions over arrays, and a registry.
+
+Errors ``e = x - x_ref`` are in m inside; :func:`window_metrics` reports mm, s, % and V, the
+units of the paper's tables, under keys that name their unit.
+"""
+
+from __future__ import annotations
+
+import math
+import numpy as np
+
+from .kinematics import pitch_angle
+from .plant.layout import CYLINDERS
+from .scenario import Window
+
+
+def mean_abs(e: np.ndarray) -> float:
+    return float(np.mean(np.abs(e)))
+
+
+def max_abs(e: np.ndarray) -> float:
+    return float(np.max(np.abs(e)))
+
+
+def rms(e: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(e * e)))
+
+
+def iae(e: np.ndarray, dt: float) -> float:
+    """Integral of |e| [unit of e * s] (rectangle rule on the samples)."""
+    return float(np.sum(np.abs(e)) * dt)
+
+
+def itae(e: np.ndarray, tau: np.ndarray, dt: float) -> float:
+    """Integral of (t - t_start) |e| [unit of e * s^2]."""
+    return float(np.sum(tau * np.abs(e)) * dt)
+
+
+def settling_time(e: np.ndarray, tau: np.ndarray, band: float) -> float:
+    """Time from the window start until |e| enters the band and stays; inf if it never does."""
+    outside = np.nonzero(np.abs(e) > band)[0]
+    if outside.size == 0:
+        return 0.0
+    last = outside[-1]
+    if last == len(e) - 1:
+        return math.inf
+    return float(tau[last + 1])
+
+
+def overshoot_percent(x: np.ndarray, x_final: float, step: float) -> float:
+    """Largest excursion beyond the final reference, in % of the step size (0 if none)."""
+    if step == 0.0:
+        return math.nan
+    beyond = np.max(np.sign(step) * (x - x_final))
+    return float(max(beyond, 0.0) / abs(step) * 100.0)
+
+
+def chattering(u: np.ndarray) -> float:
+    """Mean |u[k] - u[k-1]| per sample [V]."""
+    return float(np.mean(np.abs(np.diff(u)))) if len(u) > 1 else 0.0
+
+
+def cylinder_metrics(t: np.ndarray, x: np.ndarray, x_ref: np.ndarray, u: np.ndarray,
+                     start: float, stop: float, band: float, x_ref_before: float) -> dict:
+    """All metrics of one cylinder over ``start <= t < stop``; mm, s, %, V."""
+    m = (t >= start - 1e-12) & (t < stop - 1e-12)
+    tw, e, uw = t[m], x[m] - x_ref[m], u[m]
+    dt = float(t[1] - t[0])
+    tau = tw - tw[0]
+    last_second = tw >= tw[-1] - 1.0 + 1e-12
+    step = float(x_ref[m][-1] - x_ref_before)
+    ts = settling_time(e, tau, band)
+    return {
+        "mean_abs_error_mm": mean_abs(e) * 1e3,
+        "max_abs_error_mm": max_abs(e) * 1e3,
+        "rms_error_mm": rms(e) * 1e3,
+        "iae_mm_s": iae(e, dt) * 1e3,
+        "itae_mm_s2": itae(e, tau, dt) * 1e3,
+        "settling_time_s": None if math.isinf(ts) else ts,
+        "settled": not math.isinf(ts),
+        "settling_band_mm": band * 1e3,
+        "overshoot_percent": (None if abs(step) < 1e-9
+                              else overshoot_percent(x[m], float(x_ref[m][-1]), step)),
+        "steady_state_error_mm": float(np.mean(e[last_second])) * 1e3,
+        "control_effort_v": rms(uw),
+        "chattering_v": chattering(uw),
+    }
+
+
+def platform_metrics(t: np.ndarray, x: np.ndarray, x_ref: np.ndarray, spacing: float,
+                     start: float, stop: float) -> dict:
+    """Pitch-angle error ``theta - theta_ref`` (paper eq. 1) [deg] over the window."""
+    m = (t >= start - 1e-12) & (t < stop - 1e-12)
+    err = np.degrees(pitch_angle(x[m, 0], x[m, 1], spacing)
+                     - pitch_angle(x_ref[m, 0], x_ref[m, 1], spacing))
+    return {"mean_abs_pitch_error_deg": mean_abs(err), "max_abs_pitch_error_deg": max_abs(err)}
+
+
+def window_metrics(result, window: Window) -> dict:
+    """Metrics of both cylinders and the platform over one window of a result."""
+    out = {}
+    t = result.t
+    for i, cyl in enumerate(CYLINDERS):
+        start = window.start[i]
+        before = np.nonzero(t < start - 1e-12)[0]
+        x_ref_before = float(result.x_ref[before[-1], i] if before.size else result.x_ref[0, i])
+        out[cyl] = cylinder_metrics(t, result.x[:, i], result.x_ref[:, i], result.u[:, i],
+                                    start, window.stop, window.band[i], x_ref_before)
+    out["platform"] = platform_metrics(t, result.x, result.x_ref, result.params.platform.spacing,
+                                       min(window.start), window.stop)
+    return out
+
+
+def result_metrics(result) -> dict:
+    """The paper's window at the top level; every other window under ``windows``."""
+    paper = result.scenario.paper_window()
+    out = window_metrics(result, paper)
+    out["window"] = paper.name
+    out["primary"] = paper.primary
+    out["windows"] = {w.name: window_metrics(result, w) for w in result.scenario.windows
+                      if not w.paper}
+    return out
+
+
+PRIMARY_KEYS: dict[str, str] = {
+    "mean_abs_error": "mean_abs_error_mm", "max_abs_error": "max_abs_error_mm",
+    "rms_error": "rms_error_mm", "iae": "iae_mm_s", "settling_time": "settling_time_s",
+}

@@ -1,0 +1,356 @@
+"""Physical parameters of the DTAAS plant, in SI units (model.md sections 2 and 4).
+
+Every parameter is a field of a frozen, keyword-only dataclass, declared with :func:`_p`,
+which records its unit, meaning, source and allowed range. Values are checked when a group
+is built, so an impossible plant cannot be constructed. :func:`load_params` reads a TOML
+file whose tables are the groups below (``[fluid]``, ``[valve]``, ...) and rejects unknown
+tables or keys.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .errors import InputError
+
+
+def _p(default: float, unit: str, doc: str, source: str, *, lo: float | None = 0.0,
+       hi: float | None = None, lo_open: bool = True, hi_open: bool = False,
+       kind: type = float) -> Any:
+    """A parameter field: default, unit, meaning, source and allowed range ``lo .. hi``."""
+    return field(default=default, metadata=dict(unit=unit, doc=doc, source=source, lo=lo,
+                                                hi=hi, lo_open=lo_open, hi_open=hi_open,
+                                                kind=kind))
+
+
+def _describe_range(meta: dict) -> str:
+    if meta["kind"] is bool:
+        return "true or false"
+    lo, hi = meta["lo"], meta["hi"]
+    parts = []
+    if lo is not None:
+        parts.append(f"{'>' if meta['lo_open'] else '>='} {lo:g}")
+    if hi is not None:
+        parts.append(f"{'<' if meta['hi_open'] else '<='} {hi:g}")
+    return ("a finite number " + " and ".join(parts)).strip() if parts else "a finite number"
+
+
+def check_value(where: str, name: str, value: Any, meta: dict) -> Any:
+    """Check one value against its field's metadata; return it converted, or raise InputError."""
+    kind = meta["kind"]
+    allowed = _describe_range(meta)
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise InputError(f"{where}: {name} = {value!r} is not allowed; expected {allowed}")
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InputError(f"{where}: {name} = {value!r} is not allowed; expected {allowed}"
+                         f" [{meta['unit']}]")
+    if kind is int and (not isinstance(value, int) and not float(value).is_integer()):
+        raise InputError(f"{where}: {name} = {value!r} is not allowed; expected an integer")
+    value = kind(value) if math.isfinite(value) else float(value)
+    lo, hi = meta["lo"], meta["hi"]
+    bad = not math.isfinite(value)
+    if lo is not None:
+        bad |= value <= lo if meta["lo_open"] else value < lo
+    if hi is not None:
+        bad |= value >= hi if meta["hi_open"] else value > hi
+    if bad:
+        raise InputError(f"{where}: {name} = {value!r} is not allowed; expected {allowed}"
+                         f" [{meta['unit']}]")
+    return value
+
+
+class _Group:
+    """Validation shared by all parameter groups."""
+
+    def __post_init__(self) -> None:
+        where = f"parameter group [{_table_name(type(self))}]"
+        for f in dataclasses.fields(self):
+            object.__setattr__(self, f.name, check_value(where, f.name, getattr(self, f.name),
+                                                         f.metadata))
+        self._check_combinations(where)
+
+    def _check_combinations(self, where: str) -> None:
+        """Checks that involve more than one field (overridden where needed)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class Fluid(_Group):
+    density: float = _p(870.0, "kg/m^3", "oil density", "ISO VG46 mineral oil (paper 900)")
+    bulk_modulus: float = _p(1.0e9, "Pa", "effective bulk modulus of oil, hoses and entrained air",
+                             "Merritt; Jelali & Kroll (paper 1.7e9 is pure oil)")
+    cavitation_pressure: float = _p(0.0, "Pa", "gauge pressure at which the effective bulk "
+                                    "modulus vanishes (cavitation floor)", "model.md sec. 2",
+                                    lo=-1.0e5, lo_open=False, hi=1.0e6)
+    air_release_scale: float = _p(2.0e4, "Pa", "pressure scale over which the bulk modulus "
+                                  "recovers above the cavitation pressure", "model.md sec. 2")
+    min_bulk_fraction: float = _p(1.0e-4, "-", "floor of bulk modulus / nominal, so a chamber "
+                                  "at the floor refills", "numerical guard", hi=0.1)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Supply(_Group):
+    supply_pressure: float = _p(16.0e6, "Pa", "constant supply pressure ps (ideal source)",
+                                "typical drill-rig hydraulics")
+    tank_pressure: float = _p(0.3e6, "Pa", "tank (return) pressure pt", "model.md sec. 4",
+                              lo=0.0, lo_open=False)
+    relief_pressure: float = _p(17.5e6, "Pa", "port relief setting", "paper Fig. 2 item 10")
+    relief_gain: float = _p(20.0 / 60000.0 / 1.0e6, "m^3/(s Pa)", "relief flow per pressure "
+                            "above the setting (20 L/min per MPa)", "model.md sec. 2")
+    relief_smoothing: float = _p(5.0e4, "Pa", "width of the smooth relief opening",
+                                 "numerical smoothing")
+
+    def _check_combinations(self, where: str) -> None:
+        if not self.tank_pressure < self.supply_pressure < self.relief_pressure:
+            raise InputError(f"{where}: need tank_pressure < supply_pressure < relief_pressure, "
+                             f"got {self.tank_pressure:g} Pa, {self.supply_pressure:g} Pa, "
+                             f"{self.relief_pressure:g} Pa")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Cylinder(_Group):
+    bore: float = _p(0.080, "m", "piston diameter", "sized: 80 kN at 16 MPa")
+    rod: float = _p(0.045, "m", "rod diameter", "sized (area ratio n = 0.684)")
+    stroke: float = _p(0.8, "m", "full stroke L", "paper Table 1")
+    dead_volume_cap: float = _p(2.5e-4, "m^3", "cap-side volume at full retraction V01 "
+                                "(hoses, manifold)", "model.md sec. 4")
+    dead_volume_rod: float = _p(2.5e-4, "m^3", "rod-side volume at full extension V02",
+                                "model.md sec. 4")
+    internal_leakage: float = _p(2.0e-13, "m^3/(s Pa)", "cross-piston leakage Ci",
+                                 "model.md sec. 4 (paper's 8.2e-11 leaks 49 L/min)",
+                                 lo=0.0, lo_open=False)
+    external_leakage: float = _p(0.0, "m^3/(s Pa)", "leakage of each chamber to tank Ce",
+                                 "paper eq. 5 (Cep), taken as zero", lo=0.0, lo_open=False)
+    piston_mass: float = _p(20.0, "kg", "piston and rod mass mp", "model.md sec. 4")
+
+    @property
+    def area_cap(self) -> float:
+        """Cap-side piston area A1 [m^2]."""
+        return math.pi / 4.0 * self.bore ** 2
+
+    @property
+    def area_rod(self) -> float:
+        """Rod-side annulus area A2 [m^2]."""
+        return math.pi / 4.0 * (self.bore ** 2 - self.rod ** 2)
+
+    def _check_combinations(self, where: str) -> None:
+        if not self.rod < self.bore:
+            raise InputError(f"{where}: rod = {self.rod:g} m must be smaller than "
+                             f"bore = {self.bore:g} m")
+
+
+# Port area at full opening for 16 L/min at 5 bar per edge with Cd 0.65 and 870 kg/m^3.
+_RATED_FLOW = 16.0 / 60000.0
+_PORT_AREA = _RATED_FLOW / (0.65 * math.sqrt(2.0 * 5.0e5 / 870.0))
+
+
+@dataclass(frozen=True, kw_only=True)
+class Valve(_Group):
+    port_area: float = _p(_PORT_AREA, "m^2", "metering area of the A-side edges at full "
+                          "opening (w1 * xv_max); 16 L/min at 5 bar per edge", "NG6 "
+                          "proportional valve class")
+    discharge_coefficient: float = _p(0.65, "-", "orifice discharge coefficient Cd (paper "
+                                      "C_sv)", "paper Table 1", hi=1.0)
+    gradient_ratio: float = _p(1.0, "-", "B-side / A-side area gradient m", "paper eq. 3",
+                               hi=10.0)
+    command_limit: float = _p(10.0, "V", "input range +/- of the valve amplifier",
+                              "paper eq. 8")
+    deadzone_lower: float = _p(-1.5, "V", "left dead-zone breakpoint u_vr (< 0)",
+                               "model.md sec. 4 (identify on the rig)", lo=None, hi=0.0,
+                               hi_open=True)
+    deadzone_upper: float = _p(1.2, "V", "right dead-zone breakpoint u_vs (> 0)",
+                               "model.md sec. 4 (identify on the rig)")
+    spool_frequency: float = _p(20.0, "Hz", "natural frequency of the spool", "direct-operated "
+                                "proportional valves", hi=1000.0)
+    spool_damping: float = _p(0.8, "-", "damping ratio of the spool", "model.md sec. 4",
+                              hi=10.0)
+    null_leakage: float = _p(1.0e-13, "m^3/(s Pa)", "laminar leakage across each closed edge",
+                             "model.md sec. 2", lo=0.0, lo_open=False)
+    transition_pressure: float = _p(1.0e5, "Pa", "laminar-turbulent regularisation "
+                                    "pressure p_cr", "model.md sec. 2 (OpenModelica #12621)")
+
+    @property
+    def slope_upper(self) -> float:
+        """Dead-zone slope k_vs above u_vs: opening fraction per V, full opening at the limit."""
+        return 1.0 / (self.command_limit - self.deadzone_upper)
+
+    @property
+    def slope_lower(self) -> float:
+        """Dead-zone slope k_vr below u_vr [1/V]."""
+        return 1.0 / (self.command_limit + self.deadzone_lower)
+
+    def _check_combinations(self, where: str) -> None:
+        if not -self.command_limit < self.deadzone_lower < 0.0 < self.deadzone_upper \
+                < self.command_limit:
+            raise InputError(f"{where}: need -command_limit < deadzone_lower < 0 < "
+                             f"deadzone_upper < command_limit, got {self.deadzone_lower:g} V, "
+                             f"{self.deadzone_upper:g} V, limit {self.command_limit:g} V")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Friction(_Group):
+    coulomb: float = _p(800.0, "N", "Coulomb friction force of each cylinder", "about 1 % of "
+                        "the maximum force", lo=0.0, lo_open=False)
+    breakaway_ratio: float = _p(1.3, "-", "breakaway / Coulomb force", "model.md sec. 4",
+                                lo=1.0, lo_open=False, hi=10.0)
+    stribeck_velocity: float = _p(0.01, "m/s", "Stribeck velocity threshold (Simscape "
+                                  "Translational Friction)", "model.md sec. 4")
+    viscous: float = _p(5.0e3, "N s/m", "viscous friction coefficient", "model.md sec. 4",
+                        lo=0.0, lo_open=False)
+
+
+@dataclass(frozen=True, kw_only=True)
+class EndStop(_Group):
+    stiffness: float = _p(1.0e8, "N/m", "end-stop contact stiffness", "model.md sec. 4")
+    damping: float = _p(4.0e4, "N s/m", "end-stop contact damping", "model.md sec. 4",
+                        lo=0.0, lo_open=False)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Platform(_Group):
+    mass: float = _p(2000.0, "kg", "platform mass M (drill unit, power head, feed beam)",
+                     "model.md sec. 4")
+    spacing: float = _p(1.6, "m", "horizontal distance l1 between the cylinders", "paper eq. 1")
+    pitch_inertia: float = _p(1.04e3, "kg m^2", "pitch inertia I about the centre of gravity",
+                              "beam of 2.5 m", lo=0.0, lo_open=False)
+    cg_offset: float = _p(0.2, "m", "centre of gravity ahead of the midpoint, toward the front",
+                          "model.md sec. 4", lo=None)
+    gravity: float = _p(9.81, "m/s^2", "gravitational acceleration", "standard",
+                        lo=0.0, lo_open=False)
+    coupled: bool = _p(True, "-", "rigid platform couples the rods (false: independent "
+                       "cylinders, paper eq. 7)", "model.md sec. 2", kind=bool)
+
+    def _check_combinations(self, where: str) -> None:
+        if not abs(self.cg_offset) < self.spacing / 2.0:
+            raise InputError(f"{where}: cg_offset = {self.cg_offset:g} m must lie between "
+                             f"the cylinders, |cg_offset| < spacing/2 = {self.spacing / 2:g} m")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Sensors(_Group):
+    position_resolution: float = _p(5.0e-6, "m", "position quantisation step",
+                                    "magnetostrictive sensor")
+    position_noise: float = _p(20.0e-6, "m", "position noise standard deviation",
+                               "magnetostrictive sensor", lo=0.0, lo_open=False)
+    pressure_range: float = _p(25.0e6, "Pa", "pressure sensor full scale (0 .. range)",
+                               "model.md sec. 4")
+    pressure_bits: int = _p(12, "bit", "pressure converter resolution", "model.md sec. 4",
+                            lo=1, lo_open=False, hi=32, kind=int)
+    pressure_noise: float = _p(0.0025, "-", "pressure noise standard deviation / full scale",
+                               "model.md sec. 4", lo=0.0, lo_open=False, hi=0.1)
+    noise: bool = _p(True, "-", "add sensor noise", "switch", kind=bool)
+    quantisation: bool = _p(True, "-", "quantise the measurements", "switch", kind=bool)
+    computation_delay: bool = _p(True, "-", "apply each command one sample late "
+                                 "(controller computation time)", "paper PLC 1511C", kind=bool)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Simulation(_Group):
+    sample_time: float = _p(1.0e-3, "s", "controller sample time Ts (zero-order hold)",
+                            "paper sec. 4.3.1 (1 kHz)", hi=0.1)
+    substeps: int = _p(10, "-", "RK4 plant steps per sample (step Ts/substeps)",
+                       "chosen against Radau, docs/performance.md", lo=1, lo_open=False,
+                       hi=10000, kind=int)
+    seed: int = _p(0, "-", "seed of the sensor noise", "reproducibility", lo=0, lo_open=False,
+                   hi=2 ** 63 - 1, kind=int)
+
+
+_GROUPS: dict[str, type] = {
+    "fluid": Fluid, "supply": Supply, "cylinder": Cylinder, "valve": Valve,
+    "friction": Friction, "end_stop": EndStop, "platform": Platform, "sensors": Sensors,
+    "simulation": Simulation,
+}
+
+
+def _table_name(cls: type) -> str:
+    return next(name for name, c in _GROUPS.items() if c is cls)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Params:
+    """The whole plant: one group per TOML table. Both cylinders and valves share a group."""
+    fluid: Fluid = field(default_factory=Fluid)
+    supply: Supply = field(default_factory=Supply)
+    cylinder: Cylinder = field(default_factory=Cylinder)
+    valve: Valve = field(default_factory=Valve)
+    friction: Friction = field(default_factory=Friction)
+    end_stop: EndStop = field(default_factory=EndStop)
+    platform: Platform = field(default_factory=Platform)
+    sensors: Sensors = field(default_factory=Sensors)
+    simulation: Simulation = field(default_factory=Simulation)
+
+    def replace(self, **changes: dict[str, Any]) -> "Params":
+        """A copy with some fields changed: ``p.replace(valve={"deadzone_upper": 1.0})``."""
+        return params_from_dict(changes, base=self, where="Params.replace")
+
+
+def group_classes() -> dict[str, type]:
+    """The TOML table names and their dataclasses (used by docs and tests)."""
+    return dict(_GROUPS)
+
+
+def params_from_dict(data: dict[str, Any], *, base: Params | None = None,
+                     where: str = "parameters") -> Params:
+    """Override ``base`` (default: nominal) with ``{table: {key: value}}``; reject unknowns."""
+    base = base or Params()
+    if not isinstance(data, dict):
+        raise InputError(f"{where}: expected tables of parameters, got {type(data).__name__}")
+    groups = {}
+    for table, values in data.items():
+        if table not in _GROUPS:
+            raise InputError(f"{where}: unknown table [{table}]; allowed: "
+                             f"{', '.join(_GROUPS)}")
+        if not isinstance(values, dict):
+            raise InputError(f"{where}: [{table}] must be a table of key = value, "
+                             f"got {values!r}")
+        cls = _GROUPS[table]
+        known = {f.name: f for f in dataclasses.fields(cls)}
+        for key, value in values.items():
+            if key not in known:
+                raise InputError(f"{where}: unknown key {table}.{key}; allowed: "
+                                 f"{', '.join(known)}")
+            check_value(f"{where}: [{table}]", key, value, known[key].metadata)
+        try:
+            groups[table] = dataclasses.replace(getattr(base, table), **values)
+        except InputError as err:
+            raise InputError(f"{where}: {err}") from None
+    return dataclasses.replace(base, **groups)
+
+
+def read_toml(path: str | Path, what: str) -> dict[str, Any]:
+    """Read a TOML file, turning every way it can be bad into one InputError line."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{what} file {path}: not found")
+    if not path.is_file():
+        raise InputError(f"{what} file {path}: is not a regular file")
+    try:
+        raw = path.read_bytes()
+    except OSError as err:
+        raise InputError(f"{what} file {path}: cannot be read ({err.strerror})") from None
+    if not raw.strip():
+        raise InputError(f"{what} file {path}: is empty; expected TOML")
+    if b"\x00" in raw:
+        raise InputError(f"{what} file {path}: is binary; expected a UTF-8 TOML text file")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise InputError(f"{what} file {path}: is not UTF-8 (byte {err.start}); "
+                         f"expected a UTF-8 TOML text file") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise InputError(f"{what} file {path}: malformed TOML ({err})") from None
+
+
+def load_params(path: str | Path | None) -> Params:
+    """Nominal parameters, overridden by the TOML file ``path`` if given."""
+    if path is None:
+        return Params()
+    return params_from_dict(read_toml(path, "parameter"), where=f"parameter file {path}")

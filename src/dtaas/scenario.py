@@ -1,0 +1,378 @@
+"""Scenarios as data: references, disturbances and metric windows, read from TOML files.
+
+The format is documented in docs/scenarios.md; the built-in files are in
+``dtaas/data/scenarios``. A scenario gives its references either per cylinder
+(``frame = "cylinders"``) or as platform lift and pitch (``frame = "platform"``), converted by
+the inverse kinematics. Everything is validated on load; errors name the file and the key.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import InputError
+from .kinematics import inverse_kinematics
+from .params import Params, read_toml
+from .plant.layout import CYLINDERS, DISTURBANCE_CHANNELS, N_DIST
+
+_PROFILE_KEYS = {
+    "constant": {"value"},
+    "step": {"initial", "final", "time"},
+    "sine": {"offset", "amplitude", "frequency", "phase"},
+    "moves": {"initial", "moves", "max_velocity", "max_acceleration"},
+    "table": {"times", "values"},
+}
+_OPTIONAL = {"sine": {"phase"}}
+_DIST_SHAPES = {
+    "step": {"amplitude", "start"},
+    "pulse": {"amplitude", "start", "stop"},
+    "sine": {"amplitude", "frequency", "start", "stop", "phase"},
+    "table": {"times", "values"},
+}
+_DIST_OPTIONAL = {"sine": {"stop", "phase"}}
+_METRICS = ("mean_abs_error", "max_abs_error", "rms_error", "iae", "settling_time")
+
+
+@dataclass(frozen=True)
+class Window:
+    """A metric window [start, stop) [s] per cylinder, with its settling band [m]."""
+    name: str
+    start: tuple[float, float]
+    stop: float
+    band: tuple[float, float]
+    primary: str
+    paper: bool
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario; ``references(t)`` and ``disturbances(t)`` sample it."""
+    name: str
+    description: str
+    paper_figure: str
+    duration: float
+    frame: str
+    profiles: dict[str, dict[str, Any]]
+    disturbances: tuple[dict[str, Any], ...]
+    windows: tuple[Window, ...]
+    source: str
+
+    def sample_times(self, sample_time: float) -> np.ndarray:
+        """Controller sample instants ``k Ts`` [s], from an integer counter."""
+        n = int(math.floor(self.duration / sample_time + 1e-9))
+        return np.arange(n) * sample_time
+
+    def references(self, t: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+        """Reference positions and velocities (N, 2) [m], [m/s] of both cylinders at ``t``."""
+        pos = np.zeros((len(t), 2))
+        vel = np.zeros((len(t), 2))
+        if self.frame == "cylinders":
+            for i, cyl in enumerate(CYLINDERS):
+                pos[:, i], vel[:, i] = _profile(self.profiles[cyl], t)
+        else:
+            z, dz = _profile(self.profiles["lift"], t)
+            th, dth = _profile(self.profiles["pitch"], t)
+            pos[:, 0], pos[:, 1] = inverse_kinematics(z, th, spacing)
+            dhalf = 0.5 * spacing * dth / np.cos(th) ** 2
+            vel[:, 0], vel[:, 1] = dz + dhalf, dz - dhalf
+        return pos, vel
+
+    def disturbance_samples(self, t: np.ndarray) -> np.ndarray:
+        """Disturbance channels (N, 2, N_DIST), held over each sample (SI units)."""
+        out = np.zeros((len(t), 2, N_DIST))
+        for d in self.disturbances:
+            idx = DISTURBANCE_CHANNELS[d["channel"]][0]
+            values = _disturbance(d, t)
+            for i, cyl in enumerate(CYLINDERS):
+                if d["cylinder"] in (cyl, "both"):
+                    out[:, i, idx] += values
+        return out
+
+    def paper_window(self) -> Window:
+        return next(w for w in self.windows if w.paper)
+
+
+def _profile(p: dict[str, Any], t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    kind = p["kind"]
+    if kind == "constant":
+        return np.full_like(t, p["value"]), np.zeros_like(t)
+    if kind == "step":
+        after = t >= p["time"]
+        return np.where(after, p["final"], p["initial"]), np.zeros_like(t)
+    if kind == "sine":
+        w = 2.0 * math.pi * p["frequency"]
+        ph = p.get("phase", 0.0)
+        return (p["offset"] + p["amplitude"] * np.sin(w * t + ph),
+                p["amplitude"] * w * np.cos(w * t + ph))
+    if kind == "moves":
+        return _moves(p, t)
+    times, values = np.asarray(p["times"], float), np.asarray(p["values"], float)
+    return np.interp(t, times, values), np.interp(t, times[:-1], np.diff(values) / np.diff(times))
+
+
+def move_duration(distance: float, v_max: float, a_max: float) -> float:
+    """Duration [s] of a rest-to-rest move with velocity and acceleration limits."""
+    d = abs(distance)
+    if d >= v_max * v_max / a_max:
+        return d / v_max + v_max / a_max
+    return 2.0 * math.sqrt(d / a_max)
+
+
+def _moves(p: dict[str, Any], t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Trapezoidal-velocity (S-shaped position) moves, each starting at its ``time``."""
+    vm, am = p["max_velocity"], p["max_acceleration"]
+    pos = np.full_like(t, p["initial"])
+    vel = np.zeros_like(t)
+    start_pos = p["initial"]
+    for move in p["moves"]:
+        t0, target = move["time"], move["position"]
+        dist = target - start_pos
+        sgn = 1.0 if dist >= 0 else -1.0
+        d = abs(dist)
+        v_peak = min(vm, math.sqrt(d * am))
+        t_acc = v_peak / am
+        t_tot = move_duration(d, vm, am)
+        tau = t - t0
+        active = tau >= 0.0
+        tau_c = np.clip(tau, 0.0, t_tot)
+        s = np.where(tau_c < t_acc, 0.5 * am * tau_c ** 2,
+                     np.where(tau_c <= t_tot - t_acc,
+                              0.5 * am * t_acc ** 2 + v_peak * (tau_c - t_acc),
+                              d - 0.5 * am * (t_tot - tau_c) ** 2))
+        v = np.where(tau_c < t_acc, am * tau_c,
+                     np.where(tau_c <= t_tot - t_acc, v_peak, am * (t_tot - tau_c)))
+        v = np.where((tau >= 0.0) & (tau <= t_tot), v, 0.0)
+        pos = np.where(active, start_pos + sgn * s, pos)
+        vel = np.where(active, sgn * v, vel)
+        start_pos = target
+    return pos, vel
+
+
+def _disturbance(d: dict[str, Any], t: np.ndarray) -> np.ndarray:
+    shape = d["shape"]
+    if shape == "table":
+        return np.interp(t, np.asarray(d["times"], float), np.asarray(d["values"], float))
+    on = t >= d["start"]
+    if "stop" in d:
+        on &= t < d["stop"]
+    if shape == "sine":
+        wave = np.sin(2.0 * math.pi * d["frequency"] * (t - d["start"]) + d.get("phase", 0.0))
+        return np.where(on, d["amplitude"] * wave, 0.0)
+    return np.where(on, d["amplitude"], 0.0)
+
+
+# ------------------------------------------------------------------------------------ loading
+
+def builtin_names() -> list[str]:
+    """Names of the built-in scenarios, in the order of scenarios.md."""
+    order = ["step", "step-large", "sine", "step-disturbance", "target", "target-disturbance"]
+    found = sorted(p.name[:-5] for p in _builtin_dir().iterdir() if p.name.endswith(".toml"))
+    return [n for n in order if n in found] + [n for n in found if n not in order]
+
+
+def _builtin_dir():
+    return resources.files("dtaas").joinpath("data", "scenarios")
+
+
+def load_scenario(name_or_path: str | Path, params: Params | None = None) -> Scenario:
+    """A built-in scenario by name, or a scenario TOML file; validated against ``params``."""
+    params = params or Params()
+    name = str(name_or_path)
+    if name in builtin_names():
+        text = _builtin_dir().joinpath(f"{name}.toml").read_text("utf-8")
+        data, where = tomllib.loads(text), f"built-in scenario {name!r}"
+    else:
+        path = Path(name_or_path)
+        if not path.exists() and path.suffix != ".toml":
+            raise InputError(f"scenario {name!r}: not a built-in scenario "
+                             f"({', '.join(builtin_names())}) and no such file")
+        data, where = read_toml(path, "scenario"), f"scenario file {path}"
+    return _parse(data, where, params)
+
+
+def _num(where: str, key: str, value: Any, *, positive: bool = False,
+         nonneg: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise InputError(f"{where}: {key} = {value!r} is not allowed; expected a finite number")
+    if positive and value <= 0:
+        raise InputError(f"{where}: {key} = {value!r} is not allowed; expected a number > 0")
+    if nonneg and value < 0:
+        raise InputError(f"{where}: {key} = {value!r} is not allowed; expected a number >= 0")
+    return float(value)
+
+
+def _table(where: str, key: str, value: Any) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise InputError(f"{where}: {key} must be a table, got {value!r}")
+    return value
+
+
+def _keys(where: str, key: str, table: dict, required: set, optional: set = frozenset()):
+    unknown = set(table) - required - optional
+    if unknown:
+        raise InputError(f"{where}: unknown key {key}.{sorted(unknown)[0]}; allowed: "
+                         f"{', '.join(sorted(required | optional))}")
+    missing = required - set(table)
+    if missing:
+        raise InputError(f"{where}: missing key {key}.{sorted(missing)[0]}")
+
+
+def _series(where: str, key: str, table: dict) -> None:
+    times, values = table["times"], table["values"]
+    if not isinstance(times, list) or not isinstance(values, list) or len(times) < 2 \
+            or len(times) != len(values):
+        raise InputError(f"{where}: {key}.times and {key}.values must be lists of the same "
+                         f"length, at least 2")
+    ts = [_num(where, f"{key}.times", x) for x in times]
+    for v in values:
+        _num(where, f"{key}.values", v)
+    if any(b <= a for a, b in zip(ts, ts[1:])):
+        raise InputError(f"{where}: {key}.times must increase strictly")
+
+
+def _parse_profile(where: str, key: str, p: Any) -> dict[str, Any]:
+    p = dict(_table(where, key, p))
+    kind = p.pop("kind", None)
+    if kind not in _PROFILE_KEYS:
+        raise InputError(f"{where}: {key}.kind = {kind!r} is not allowed; expected one of "
+                         f"{', '.join(_PROFILE_KEYS)}")
+    opt = _OPTIONAL.get(kind, set())
+    _keys(where, key, p, _PROFILE_KEYS[kind] - opt, opt)
+    if kind == "table":
+        _series(where, key, p)
+    elif kind == "moves":
+        _num(where, f"{key}.initial", p["initial"])
+        _num(where, f"{key}.max_velocity", p["max_velocity"], positive=True)
+        _num(where, f"{key}.max_acceleration", p["max_acceleration"], positive=True)
+        if not isinstance(p["moves"], list) or not p["moves"]:
+            raise InputError(f"{where}: {key}.moves must be a non-empty list of "
+                             f"{{time, position}} tables")
+        last_end = -math.inf
+        prev = p["initial"]
+        for j, m in enumerate(p["moves"]):
+            mk = f"{key}.moves[{j}]"
+            _keys(where, mk, _table(where, mk, m), {"time", "position"})
+            t0 = _num(where, f"{mk}.time", m["time"], nonneg=True)
+            x1 = _num(where, f"{mk}.position", m["position"])
+            if t0 < last_end - 1e-12:
+                raise InputError(f"{where}: {mk}.time = {t0:g} s starts before the previous "
+                                 f"move ends at {last_end:g} s")
+            last_end = t0 + move_duration(x1 - prev, p["max_velocity"], p["max_acceleration"])
+            prev = x1
+    else:
+        for k2, v in p.items():
+            _num(where, f"{key}.{k2}", v, positive=(k2 == "frequency"))
+    p["kind"] = kind
+    return p
+
+
+def _per_cylinder(where: str, key: str, value: Any, **kw) -> tuple[float, float]:
+    if isinstance(value, dict):
+        _keys(where, key, value, set(CYLINDERS))
+        return tuple(_num(where, f"{key}.{c}", value[c], **kw) for c in CYLINDERS)
+    v = _num(where, key, value, **kw)
+    return (v, v)
+
+
+def _parse(data: dict[str, Any], where: str, params: Params) -> Scenario:
+    _keys(where, "scenario", data, {"name", "duration", "reference", "window"},
+          {"description", "paper_figure", "disturbance"})
+    name = data["name"]
+    if not isinstance(name, str) or not name:
+        raise InputError(f"{where}: name = {name!r} is not allowed; expected a non-empty string")
+    duration = _num(where, "duration", data["duration"], positive=True)
+    ts = params.simulation.sample_time
+    if duration < 10 * ts:
+        raise InputError(f"{where}: duration = {duration:g} s is shorter than ten samples")
+    if duration / ts > 5e7:
+        raise InputError(f"{where}: duration = {duration:g} s is too long (> 5e7 samples)")
+    ref = dict(_table(where, "reference", data["reference"]))
+    frame = ref.pop("frame", "cylinders")
+    if frame not in ("cylinders", "platform"):
+        raise InputError(f"{where}: reference.frame = {frame!r} is not allowed; expected "
+                         f"'cylinders' or 'platform'")
+    names = CYLINDERS if frame == "cylinders" else ("lift", "pitch")
+    _keys(where, "reference", ref, set(names))
+    profiles = {n: _parse_profile(where, f"reference.{n}", ref[n]) for n in names}
+
+    disturbances = []
+    raw = data.get("disturbance", [])
+    if not isinstance(raw, list):
+        raise InputError(f"{where}: disturbance must be a list of [[disturbance]] tables")
+    for j, d in enumerate(raw):
+        key = f"disturbance[{j}]"
+        d = dict(_table(where, key, d))
+        channel, cyl, shape = d.pop("channel", None), d.pop("cylinder", None), d.pop("shape", None)
+        if channel not in DISTURBANCE_CHANNELS:
+            raise InputError(f"{where}: {key}.channel = {channel!r} is not allowed; expected "
+                             f"one of {', '.join(DISTURBANCE_CHANNELS)}")
+        if cyl not in (*CYLINDERS, "both"):
+            raise InputError(f"{where}: {key}.cylinder = {cyl!r} is not allowed; expected "
+                             f"front, rear or both")
+        if shape not in _DIST_SHAPES:
+            raise InputError(f"{where}: {key}.shape = {shape!r} is not allowed; expected one "
+                             f"of {', '.join(_DIST_SHAPES)}")
+        opt = _DIST_OPTIONAL.get(shape, set()) | ({"stop"} if shape == "step" else set())
+        _keys(where, key, d, _DIST_SHAPES[shape] - opt, opt)
+        if shape == "table":
+            _series(where, key, d)
+        else:
+            for k2, v in d.items():
+                _num(where, f"{key}.{k2}", v, positive=(k2 == "frequency"),
+                     nonneg=(k2 in ("start", "stop")))
+            if "stop" in d and d["stop"] <= d["start"]:
+                raise InputError(f"{where}: {key}.stop = {d['stop']:g} s must come after "
+                                 f"start = {d['start']:g} s")
+        disturbances.append({"channel": channel, "cylinder": cyl, "shape": shape, **d})
+
+    windows = []
+    raw = data["window"]
+    if not isinstance(raw, list) or not raw:
+        raise InputError(f"{where}: window must be a non-empty list of [[window]] tables")
+    for j, w in enumerate(raw):
+        key = f"window[{j}]"
+        w = _table(where, key, w)
+        _keys(where, key, w, {"name", "start", "band"}, {"stop", "primary"})
+        wname = w["name"]
+        if not isinstance(wname, str) or not wname.replace("_", "").replace("-", "").isalnum():
+            raise InputError(f"{where}: {key}.name = {wname!r} is not allowed; expected a "
+                             f"word of letters, digits, '-' or '_'")
+        start = _per_cylinder(where, f"{key}.start", w["start"], nonneg=True)
+        stop = _num(where, f"{key}.stop", w.get("stop", duration), positive=True)
+        if max(start) >= stop or stop > duration + 1e-9:
+            raise InputError(f"{where}: {key} must satisfy start < stop <= duration, got "
+                             f"start {max(start):g} s, stop {stop:g} s, duration {duration:g} s")
+        band = _per_cylinder(where, f"{key}.band", w["band"], positive=True)
+        primary = w.get("primary", "mean_abs_error")
+        if primary not in _METRICS:
+            raise InputError(f"{where}: {key}.primary = {primary!r} is not allowed; expected "
+                             f"one of {', '.join(_METRICS)}")
+        windows.append(Window(wname, start, stop, band, primary, paper=(j == 0)))
+    if len({w.name for w in windows}) != len(windows):
+        raise InputError(f"{where}: window names must be unique")
+
+    sc = Scenario(name=name, description=str(data.get("description", "")),
+                  paper_figure=str(data.get("paper_figure", "")), duration=duration,
+                  frame=frame, profiles=profiles, disturbances=tuple(disturbances),
+                  windows=tuple(windows), source=where)
+    _check_stroke(sc, where, params)
+    return sc
+
+
+def _check_stroke(sc: Scenario, where: str, params: Params) -> None:
+    """References must stay inside the stroke [0, L]."""
+    t = sc.sample_times(params.simulation.sample_time)
+    pos, vel = sc.references(t, params.platform.spacing)
+    stroke = params.cylinder.stroke
+    for i, cyl in enumerate(CYLINDERS):
+        lo, hi = float(pos[:, i].min()), float(pos[:, i].max())
+        if not (np.all(np.isfinite(pos[:, i])) and lo >= 0.0 and hi <= stroke):
+            raise InputError(f"{where}: the {cyl} reference leaves the stroke: it spans "
+                             f"{lo:g} .. {hi:g} m, allowed 0 .. {stroke:g} m")

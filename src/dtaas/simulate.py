@@ -1,0 +1,162 @@
+"""Sampled-data closed loop: 1 kHz zero-order hold, one-sample computation delay, fixed RK4
+plant substeps (model.md sec. 2). The whole loop is one compiled kernel.
+
+Per sample ``k`` (``t_k = k Ts`` from an integer counter): measure the state, run each
+cylinder's controller, hold the command (the previous sample's with the computation delay)
+over ``substeps`` RK4 steps of the truth model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+from .control.design import pack_design
+from .control.gains import GainSet, load_gains
+from .control.kernel import controller_step
+from .control.layout import KINDS, N_STATE as N_CSTATE, S_DHAT, S_FAULT, S_NODES, S_SURFACE
+from .params import Params
+from .plant.equilibrium import equilibrium_state
+from .plant.layout import (D_SENSOR_OFFSET, N_CYL_STATE, N_STATE, P1, P2, V, X, XV, pack)
+from .plant.model import rk4_steps
+from .plant.sensors import draw_noise, measure_position, measure_pressure, pack_sensors
+from .scenario import Scenario
+
+N_DIAG = 4   # surface [m], disturbance estimate [m/s], node count, fault flag
+
+
+@njit(cache=True)
+def closed_loop(kind, gains, design, k, sn, y0, x_ref, v_ref, dist, noise_x, noise_p,
+                n_sub, ts, delay, out_y, out_u, out_meas, out_diag):
+    """Run the loop over ``len(x_ref)`` samples; fill the (N, ...) output arrays in place.
+
+    ``gains``/``design`` are (2, ...) per cylinder; ``out_y[k]`` is the state at ``t_k``,
+    ``out_u[k]`` the command applied over ``[t_k, t_k+1)``.
+    """
+    n = x_ref.shape[0]
+    st = np.zeros((2, N_CSTATE))
+    y = y0.copy()
+    work = np.empty((5, N_STATE))
+    u_new = np.zeros(2)
+    u_held = np.zeros(2)
+    h = ts / n_sub
+    for kk in range(n):
+        for i in range(2):
+            o = i * N_CYL_STATE
+            xm = measure_position(y[o + X], noise_x[kk, i], dist[kk, i, D_SENSOR_OFFSET], sn)
+            p1m = measure_pressure(y[o + P1], noise_p[kk, i, 0], sn)
+            p2m = measure_pressure(y[o + P2], noise_p[kk, i, 1], sn)
+            out_meas[kk, i, 0], out_meas[kk, i, 1], out_meas[kk, i, 2] = xm, p1m, p2m
+            u_new[i] = controller_step(kind, st[i], gains[i], design[i], xm, p1m, p2m,
+                                       x_ref[kk, i], v_ref[kk, i], ts)
+            out_diag[kk, i, 0] = st[i, S_SURFACE]
+            out_diag[kk, i, 1] = st[i, S_DHAT]
+            out_diag[kk, i, 2] = st[i, S_NODES]
+            out_diag[kk, i, 3] = st[i, S_FAULT]
+        if not delay:
+            u_held[0], u_held[1] = u_new[0], u_new[1]
+        out_y[kk] = y
+        out_u[kk, 0], out_u[kk, 1] = u_held[0], u_held[1]
+        rk4_steps(y, u_held, dist[kk], k, h, n_sub, work)
+        if delay:
+            u_held[0], u_held[1] = u_new[0], u_new[1]
+
+
+@dataclass(frozen=True)
+class Result:
+    """One closed-loop run: arrays (N, 2) per cylinder [front, rear], SI units."""
+    scenario: Scenario
+    controller: str
+    gains: str
+    seed: int
+    params: Params
+    t: np.ndarray
+    x: np.ndarray
+    v: np.ndarray
+    p1: np.ndarray
+    p2: np.ndarray
+    spool: np.ndarray
+    u: np.ndarray
+    x_meas: np.ndarray
+    x_ref: np.ndarray
+    v_ref: np.ndarray
+    surface: np.ndarray
+    disturbance_estimate: np.ndarray
+    nodes: np.ndarray
+    fault: np.ndarray
+    disturbance: np.ndarray = field(repr=False)
+
+    @property
+    def error(self) -> np.ndarray:
+        """Tracking error ``e = x - x_ref`` [m] (paper eq. 21)."""
+        return self.x - self.x_ref
+
+
+@dataclass(frozen=True)
+class LoopInputs:
+    """Everything the kernel needs for one run, prepared once (shared with the batch runner)."""
+    k: np.ndarray
+    sn: np.ndarray
+    y0: np.ndarray
+    t: np.ndarray
+    x_ref: np.ndarray
+    v_ref: np.ndarray
+    dist: np.ndarray
+    noise_x: np.ndarray
+    noise_p: np.ndarray
+
+
+def prepare(scenario: Scenario, params: Params, seed: int | None = None) -> LoopInputs:
+    """Sample the scenario and draw the noise for a run on the plant ``params``."""
+    ts = params.simulation.sample_time
+    t = scenario.sample_times(ts)
+    x_ref, v_ref = scenario.references(t, params.platform.spacing)
+    seed = params.simulation.seed if seed is None else seed
+    noise_x, noise_p = draw_noise(params, len(t), seed)
+    return LoopInputs(k=pack(params), sn=pack_sensors(params),
+                      y0=equilibrium_state(params, x_ref[0, 0], x_ref[0, 1]), t=t,
+                      x_ref=np.ascontiguousarray(x_ref), v_ref=np.ascontiguousarray(v_ref),
+                      dist=scenario.disturbance_samples(t), noise_x=noise_x, noise_p=noise_p)
+
+
+def run_prepared(inputs: LoopInputs, kind: int, gains: np.ndarray, design: np.ndarray,
+                 params: Params) -> tuple[np.ndarray, ...]:
+    """Run the compiled loop; returns (y, u, meas, diag) arrays."""
+    n = len(inputs.t)
+    out_y = np.empty((n, N_STATE))
+    out_u = np.empty((n, 2))
+    out_meas = np.empty((n, 2, 3))
+    out_diag = np.empty((n, 2, N_DIAG))
+    sim = params.simulation
+    closed_loop(kind, np.ascontiguousarray(gains), np.ascontiguousarray(design), inputs.k,
+                inputs.sn, inputs.y0, inputs.x_ref, inputs.v_ref, inputs.dist, inputs.noise_x,
+                inputs.noise_p, sim.substeps, sim.sample_time, params.sensors.computation_delay,
+                out_y, out_u, out_meas, out_diag)
+    return out_y, out_u, out_meas, out_diag
+
+
+def simulate(scenario: Scenario, controller: str = "asmc", *, params: Params | None = None,
+             gains: GainSet | str = "paper", design_params: Params | None = None,
+             seed: int | None = None) -> Result:
+    """Run one controller on both cylinders of the plant ``params`` through ``scenario``.
+
+    ``design_params`` are what the controllers believe (default: the same as the plant);
+    ``seed`` overrides ``params.simulation.seed`` for the sensor noise.
+    """
+    params = params or Params()
+    design_params = design_params or params
+    gains = load_gains(gains) if isinstance(gains, str) else gains
+    inputs = prepare(scenario, params, seed)
+    g = gains.vector(controller, design_params)
+    d = pack_design(design_params)
+    y, u, meas, diag = run_prepared(inputs, KINDS[controller], np.stack([g, g]),
+                                    np.stack([d, d]), params)
+    cols = lambda j: y[:, [j, N_CYL_STATE + j]]   # noqa: E731 - (N, 2) view of one state
+    return Result(scenario=scenario, controller=controller, gains=gains.name,
+                  seed=params.simulation.seed if seed is None else seed, params=params,
+                  t=inputs.t, x=cols(X), v=cols(V), p1=cols(P1), p2=cols(P2), spool=cols(XV),
+                  u=u, x_meas=meas[:, :, 0], x_ref=inputs.x_ref, v_ref=inputs.v_ref,
+                  surface=diag[:, :, 0], disturbance_estimate=diag[:, :, 1],
+                  nodes=diag[:, :, 2], fault=diag[:, :, 3], disturbance=inputs.dist)
