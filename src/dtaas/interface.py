@@ -1,0 +1,100 @@
+"""The small interface where controllers and a plant meet, sample by sample.
+
+Any plant (the built-in model, an FMU exported from Amesim or Simulink, the rig's I/O) that
+implements :class:`Plant` can be driven by :func:`run_with_plant` and the Python
+:class:`~dtaas.control.controller.Controller`. The built-in :class:`HydraulicPlant` gives
+bit for bit the same run as the compiled loop of :mod:`dtaas.simulate`.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+from .control.controller import Controller, Measurement, Reference
+from .params import Params
+from .plant.equilibrium import equilibrium_state
+from .plant.layout import D_SENSOR_OFFSET, N_CYL_STATE, N_STATE, P1, P2, X, pack
+from .plant.model import rk4_steps
+from .plant.sensors import draw_noise, measure_position, measure_pressure, pack_sensors
+from .scenario import Scenario
+
+
+class Plant(Protocol):
+    """A two-cylinder plant sampled at ``sample_time`` [s]."""
+    sample_time: float
+
+    def reset(self, x_front: float, x_rear: float) -> None:
+        """Start at rest at the given rod positions [m]."""
+
+    def measure(self, position_offset: np.ndarray) -> tuple[Measurement, Measurement]:
+        """Sensor readings of the front and rear cylinders now; ``position_offset`` [m] is
+        the scenario's injected sensor offset of each cylinder (zeros for a real rig)."""
+
+    def hold(self, commands: tuple[float, float], disturbance: np.ndarray) -> None:
+        """Apply valve commands [V] for one sample period; ``disturbance`` is (2, N_DIST)."""
+
+
+class HydraulicPlant:
+    """The built-in truth model behind the :class:`Plant` interface."""
+
+    def __init__(self, params: Params | None = None, seed: int | None = None,
+                 n_samples: int = 0) -> None:
+        self.params = params or Params()
+        self.sample_time = self.params.simulation.sample_time
+        self._k, self._sn = pack(self.params), pack_sensors(self.params)
+        seed = self.params.simulation.seed if seed is None else seed
+        self._noise_x, self._noise_p = draw_noise(self.params, n_samples, seed)
+        self._work = np.empty((5, N_STATE))
+        self.state = np.zeros(N_STATE)
+        self._k_sample = 0
+
+    def reset(self, x_front: float, x_rear: float) -> None:
+        self.state = equilibrium_state(self.params, x_front, x_rear)
+        self._k_sample = 0
+
+    def measure(self, position_offset: np.ndarray) -> tuple[Measurement, Measurement]:
+        k = self._k_sample
+        out = []
+        for i in range(2):
+            o = i * N_CYL_STATE
+            nx = self._noise_x[k, i] if k < len(self._noise_x) else 0.0
+            n1, n2 = self._noise_p[k, i] if k < len(self._noise_p) else (0.0, 0.0)
+            out.append(Measurement(
+                measure_position(self.state[o + X], nx, position_offset[i], self._sn),
+                measure_pressure(self.state[o + P1], n1, self._sn),
+                measure_pressure(self.state[o + P2], n2, self._sn)))
+        return out[0], out[1]
+
+    def hold(self, commands: tuple[float, float], disturbance: np.ndarray) -> None:
+        sim = self.params.simulation
+        rk4_steps(self.state, np.asarray(commands, dtype=np.float64), disturbance, self._k,
+                  sim.sample_time / sim.substeps, sim.substeps, self._work)
+        self._k_sample += 1
+
+
+def run_with_plant(plant: Plant, controllers: tuple[Controller, Controller],
+                   scenario: Scenario, spacing: float, delay: bool = True) -> dict:
+    """Drive ``plant`` through ``scenario`` sample by sample; returns arrays t, x_meas, u."""
+    t = scenario.sample_times(plant.sample_time)
+    x_ref, v_ref = scenario.references(t, spacing)
+    dist = scenario.disturbance_samples(t)
+    plant.reset(x_ref[0, 0], x_ref[0, 1])
+    for c in controllers:
+        c.reset()
+    held = np.zeros(2)
+    x_meas = np.empty((len(t), 2))
+    u = np.empty((len(t), 2))
+    for k in range(len(t)):
+        meas = plant.measure(dist[k, :, D_SENSOR_OFFSET])
+        new = np.array([c.update(m, Reference(x_ref[k, i], v_ref[k, i]))
+                        for i, (c, m) in enumerate(zip(controllers, meas))])
+        if not delay:
+            held = new
+        x_meas[k] = [m.position for m in meas]
+        u[k] = held
+        plant.hold((held[0], held[1]), dist[k])
+        if delay:
+            held = new
+    return {"t": t, "x_meas": x_meas, "u": u}
