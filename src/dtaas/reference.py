@@ -1,0 +1,83 @@
+"""Reference closed loop with SciPy ``solve_ivp`` in place of the fixed RK4 substeps.
+
+The same sensors, controllers (compiled laws) and held commands as :mod:`dtaas.simulate`,
+but the plant is integrated by ``solve_ivp`` over each sample, restarted at every sample
+(the command is discontinuous there). With ``Radau`` at tight tolerance it is the accuracy
+oracle of the substeps; with ``RK45`` it is the speed baseline of docs/performance.md.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from .control.design import pack_design
+from .control.gains import GainSet, load_gains
+from .control.kernel import controller_step
+from .control.layout import KINDS, N_STATE as N_CSTATE
+from .params import Params
+from .plant.layout import D_SENSOR_OFFSET, N_CYL_STATE, N_STATE, P1, P2, V, X, XV, XVD
+from .plant.model import rhs_python
+from .plant.sensors import measure_position, measure_pressure
+from .scenario import Scenario
+from .simulate import prepare
+
+
+def absolute_tolerances(scale: float = 1.0) -> np.ndarray:
+    """Per-state absolute tolerances: m, m/s, Pa, spool fraction, 1/s (times ``scale``)."""
+    atol = np.empty(N_STATE)
+    for i in range(2):
+        o = i * N_CYL_STATE
+        atol[o + X], atol[o + V] = 1e-12, 1e-10
+        atol[o + P1] = atol[o + P2] = 1e-3
+        atol[o + XV], atol[o + XVD] = 1e-12, 1e-9
+    return atol * scale
+
+
+def solve_ivp_loop(scenario: Scenario, controller: str = "asmc", *,
+                   params: Params | None = None, gains: GainSet | str = "paper",
+                   method: str = "Radau", rtol: float = 1e-9, atol: np.ndarray | None = None,
+                   seed: int | None = None, duration: float | None = None) -> dict:
+    """Closed loop with ``solve_ivp`` restarted at every sample.
+
+    Returns arrays ``t`` (N,), ``y`` (N, 12) the state at each sample, ``u`` (N, 2) the
+    applied commands. ``duration`` [s] shortens the scenario (for tests).
+    """
+    params = params or Params()
+    gains = load_gains(gains) if isinstance(gains, str) else gains
+    inputs = prepare(scenario, params, seed)
+    ts = params.simulation.sample_time
+    n = len(inputs.t) if duration is None else min(len(inputs.t), int(round(duration / ts)))
+    g = gains.vector(controller, params)
+    d = pack_design(params)
+    kind = KINDS[controller]
+    atol = absolute_tolerances() if atol is None else atol
+    st = np.zeros((2, N_CSTATE))
+    y = inputs.y0.copy()
+    out_y = np.empty((n, N_STATE))
+    out_u = np.empty((n, 2))
+    held = np.zeros(2)
+    new = np.zeros(2)
+    delay = params.sensors.computation_delay
+    for k in range(n):
+        for i in range(2):
+            o = i * N_CYL_STATE
+            xm = measure_position(y[o + X], inputs.noise_x[k, i],
+                                  inputs.dist[k, i, D_SENSOR_OFFSET], inputs.sn)
+            p1m = measure_pressure(y[o + P1], inputs.noise_p[k, i, 0], inputs.sn)
+            p2m = measure_pressure(y[o + P2], inputs.noise_p[k, i, 1], inputs.sn)
+            new[i] = controller_step(kind, st[i], g, d, xm, p1m, p2m, inputs.x_ref[k, i],
+                                     inputs.v_ref[k, i], ts)
+        if not delay:
+            held[:] = new
+        out_y[k] = y
+        out_u[k] = held
+        sol = solve_ivp(rhs_python, (k * ts, (k + 1) * ts), y, method=method, rtol=rtol,
+                        atol=atol, args=(held.copy(), inputs.dist[k], inputs.k))
+        if not sol.success:
+            raise RuntimeError(f"solve_ivp ({method}) failed at t = {k * ts:g} s: "
+                               f"{sol.message}")
+        y = sol.y[:, -1].copy()
+        if delay:
+            held[:] = new
+    return {"t": inputs.t[:n], "y": out_y, "u": out_u}
