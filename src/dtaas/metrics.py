@@ -9,8 +9,9 @@ from __future__ import annotations
 import math
 import numpy as np
 
+from .control.design import full_opening_speed, pack_design
 from .kinematics import pitch_angle
-from .plant.layout import CYLINDERS
+from .plant.layout import CYLINDERS, D_LEAK, D_SPOOL_OFFSET
 from .scenario import Window
 
 
@@ -126,3 +127,22 @@ PRIMARY_KEYS: dict[str, str] = {
     "mean_abs_error": "mean_abs_error_mm", "max_abs_error": "max_abs_error_mm",
     "rms_error": "rms_error_mm", "iae": "iae_mm_s", "settling_time": "settling_time_s",
 }
+
+
+def matched_disturbance_speed(result) -> np.ndarray:
+    """Injected disturbance as a rod-speed equivalent [m/s] (N, 2), comparable with the ASMC's
+    estimate of ``d`` in ``dx/dt = f + g u + d``.
+
+    A spool null shift ``delta`` acts as ``delta * g(p1, p2)`` (full-opening speed at the
+    actual pressures); a cap-side leak ``Q`` as ``-Q / A1``. Forces and command offsets act
+    through the pressures and the dead zone, not as a speed, and count as zero here.
+    """
+    d = pack_design(result.params)
+    out = np.zeros_like(result.x)
+    for i in range(2):
+        shift = result.disturbance[:, i, D_SPOOL_OFFSET]
+        for k in np.nonzero(shift)[0]:
+            out[k, i] = shift[k] * full_opening_speed(result.p1[k, i], result.p2[k, i],
+                                                       bool(shift[k] > 0.0), d)
+        out[:, i] -= result.disturbance[:, i, D_LEAK] / result.params.cylinder.area_cap
+    return out

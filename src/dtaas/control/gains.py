@@ -18,7 +18,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..params import Params, read_toml
-from .layout import (G_ADD_DIST, G_ADD_SURFACE, G_ALPHA, G_BETA, G_CENTRE_RATE, G_DZ_WIDTH,
+from .layout import (G_ADD_DIST, G_ADD_SURFACE, G_ALPHA, G_BETA, G_CENTRE_RATE, G_DZ_WIDTH, G_KFF,
                      G_E_SCALE, G_EPS, G_GAMMA, G_K1, G_K2, G_K3, G_KD, G_KI, G_KP, G_MAX_NODES,
                      G_MERGE_DIST, G_P_MAX, G_PHI, G_SIGMA, G_TF, G_USE_DZ, G_USE_RBF,
                      G_V_SCALE, G_WATCHDOG, G_WIDTH, G_X_MARGIN, KINDS, N_GAINS,
@@ -63,6 +63,8 @@ SCHEMA: dict[str, dict[str, Gain]] = {
         "kd": Gain(G_KD, "V s/mm", 1.0 / MM, "derivative gain (on the measurement)",
                    lo_closed=True),
         "derivative_filter": Gain(G_TF, "s", 1.0, "time constant of the derivative filter"),
+        "velocity_feedforward": Gain(G_KFF, "V s/mm", 1.0 / MM, "reference-velocity "
+                                     "feed-forward (not in the paper: 0)", lo_closed=True),
     },
     "smc": dict(_SURFACE),
     "asmc": {

@@ -45,7 +45,7 @@ def controller_step(kind, st, g, d, x, p1, p2, xr, vr, dt):
     if g[G_WATCHDOG] > 0.0 and st[S_STALE] >= g[G_WATCHDOG]:
         return _fault(st, FAULT_STALE)
     if kind == PID:
-        u = pid_update(st, g, d, x, xr, dt)
+        u = pid_update(st, g, d, x, xr, vr, dt)
     elif kind == SMC:
         u = smc_update(st, g, d, x, p1, p2, xr, vr, dt)
     elif kind == ASMC:

@@ -26,7 +26,7 @@ FAULT_NAMES = {FAULT_NONE: "none", FAULT_NONFINITE: "non-finite measurement",
 G_WATCHDOG, G_X_MARGIN, G_P_MAX = range(3)     # samples, m, Pa
 G0 = 3
 # PID
-G_KP, G_KI, G_KD, G_TF = G0, G0 + 1, G0 + 2, G0 + 3
+G_KP, G_KI, G_KD, G_TF, G_KFF = G0, G0 + 1, G0 + 2, G0 + 3, G0 + 4
 # SMC and ASMC share the surface and the linear terms
 G_K1, G_K2, G_K3, G_EPS, G_PHI = G0, G0 + 1, G0 + 2, G0 + 3, G0 + 4
 # ASMC only

@@ -6,16 +6,17 @@ from __future__ import annotations
 from numba import njit
 
 from .common import integrate_allowed
-from .layout import (DM_ULIM, G_KD, G_KI, G_KP, G_TF, S_DFILT, S_INTEG, S_STARTED, S_SURFACE,
+from .layout import (DM_ULIM, G_KD, G_KFF, G_KI, G_KP, G_TF, S_DFILT, S_INTEG, S_STARTED, S_SURFACE,
                      S_XPREV)
 
 
 @njit(cache=True)
-def pid_update(st, g, d, x, xr, dt):
-    """One sample: position x and reference xr [m] -> command [V], unsaturated.
+def pid_update(st, g, d, x, xr, vr, dt):
+    """One sample: position x, reference xr [m] and its velocity vr [m/s] -> command [V].
 
-    ``u = kP e + kI integral(e) - kD dx_f/dt`` with ``e = xr - x``; kP [V/m], kI [V/(m s)],
-    kD [V s/m]; the derivative filter has time constant G_TF [s] (first order, backward Euler).
+    ``u = kP e + kI integral(e) - kD dx_f/dt + kFF vr`` with ``e = xr - x``; kP [V/m],
+    kI [V/(m s)], kD [V s/m], kFF [V s/m] (velocity feed-forward, 0 in the paper's PID); the
+    derivative filter has time constant G_TF [s] (first order, backward Euler). Unsaturated.
     """
     if st[S_STARTED] == 0.0:
         st[S_XPREV] = x
@@ -25,7 +26,7 @@ def pid_update(st, g, d, x, xr, dt):
     a = dt / (g[G_TF] + dt)
     st[S_DFILT] += a * ((x - st[S_XPREV]) / dt - st[S_DFILT])
     st[S_XPREV] = x
-    u = g[G_KP] * e + g[G_KI] * st[S_INTEG] - g[G_KD] * st[S_DFILT]
+    u = g[G_KP] * e + g[G_KI] * st[S_INTEG] - g[G_KD] * st[S_DFILT] + g[G_KFF] * vr
     if integrate_allowed(u, d[DM_ULIM], g[G_KI] * e):
         st[S_INTEG] += e * dt
     st[S_SURFACE] = e

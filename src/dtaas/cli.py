@@ -1,0 +1,128 @@
+"""The ``dtaas`` command: thin wrappers over the library.
+
+Bad input (files, parameters, folders) ends with a one-line message and exit code 2.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from .control.gains import load_gains
+from .errors import InputError
+from .experiment import (CONTROLLERS, OutputFolder, comparison_table, metrics_document,
+                         run_controllers, write_scenario_files)
+from .params import load_params
+from .scenario import builtin_names, load_scenario
+
+
+def _progress(message: str) -> None:
+    click.echo(message, err=True)
+
+
+_common = [
+    click.option("--params", "params_file", type=click.Path(dir_okay=False, path_type=Path),
+                 default=None, help="TOML file overriding plant parameters (docs/parameters.md)."),
+    click.option("--gains", default="paper", show_default=True,
+                 help="Gain set: 'paper', 'tuned' or a gain TOML file."),
+    click.option("--overwrite", is_flag=True,
+                 help="Replace results already in the --out folder."),
+]
+
+
+def common_options(f):
+    for option in reversed(_common):
+        f = option(f)
+    return f
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="dtaas")
+def cli() -> None:
+    """Simulate and control the drilling-tool attitude adjustment system (PID, SMC, ASMC)."""
+
+
+@cli.command()
+def scenarios() -> None:
+    """List the built-in scenarios."""
+    for name in builtin_names():
+        sc = load_scenario(name)
+        click.echo(f"{name:20s} {sc.paper_figure:22s} {sc.duration:5.1f} s  {sc.description}")
+
+
+def _compare(scenario: str, controllers, out: Path, params_file, gains: str,
+             overwrite: bool) -> None:
+    params = load_params(params_file)
+    gain_set = load_gains(gains)
+    sc = load_scenario(scenario, params)
+    folder = OutputFolder(out, overwrite)
+    results = run_controllers(sc, controllers, params=params, gains=gain_set,
+                              progress=_progress)
+    doc = metrics_document(sc, results)
+    with folder as stage:
+        written = write_scenario_files(stage, sc, results, doc)
+    window = sc.paper_window()
+    click.echo(f"\n{sc.name} ({sc.paper_figure}), gains '{gain_set.name}', metrics over window "
+               f"'{window.name}' from {min(window.start):g} s to {window.stop:g} s\n")
+    click.echo(comparison_table(doc))
+    click.echo(f"\nwrote {', '.join(written)} to {out}")
+
+
+@cli.command()
+@click.argument("scenario")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Output folder [default: results/SCENARIO].")
+@common_options
+def compare(scenario: str, out: Path | None, params_file, gains: str, overwrite: bool) -> None:
+    """Run PID, SMC and ASMC on SCENARIO (a built-in name or a scenario file)."""
+    _compare(scenario, CONTROLLERS, out or Path("results") / Path(scenario).stem, params_file,
+             gains, overwrite)
+
+
+@cli.command()
+@click.argument("scenario")
+@click.option("--controller", type=click.Choice(CONTROLLERS), default="asmc",
+              show_default=True)
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Output folder [default: results/SCENARIO-CONTROLLER].")
+@common_options
+def run(scenario: str, controller: str, out: Path | None, params_file, gains: str,
+        overwrite: bool) -> None:
+    """Run one controller on SCENARIO."""
+    _compare(scenario, (controller,), out or Path("results") / f"{Path(scenario).stem}-"
+             f"{controller}", params_file, gains, overwrite)
+
+
+@cli.command()
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path),
+              default=Path("results/report"), show_default=True)
+@common_options
+def report(out: Path, params_file, gains: str, overwrite: bool) -> None:
+    """All built-in scenarios in one Markdown report, beside the paper's numbers."""
+    from .report import write_report
+    params = load_params(params_file)
+    path = write_report(out, params=params, gains=load_gains(gains), overwrite=overwrite,
+                        progress=_progress)
+    click.echo(f"wrote {path}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: bad input -> one line on stderr and exit code 2."""
+    try:
+        cli.main(args=argv, prog_name="dtaas", standalone_mode=False)
+    except InputError as err:
+        click.echo(f"dtaas: error: {err}", err=True)
+        return 2
+    except click.exceptions.Abort:
+        click.echo("dtaas: aborted", err=True)
+        return 1
+    except click.ClickException as err:
+        err.show()
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
