@@ -18,9 +18,10 @@ S_WEIGHTS = S_CENTRES + RBF_MAX_NODES * RBF_DIM
 N_STATE = S_WEIGHTS + RBF_MAX_NODES
 
 # fault codes (diagnostics)
-FAULT_NONE, FAULT_NONFINITE, FAULT_RANGE, FAULT_STALE = 0, 1, 2, 3
+FAULT_NONE, FAULT_NONFINITE, FAULT_RANGE, FAULT_STALE, FAULT_REFERENCE = range(5)
 FAULT_NAMES = {FAULT_NONE: "none", FAULT_NONFINITE: "non-finite measurement",
-               FAULT_RANGE: "measurement out of range", FAULT_STALE: "stale measurement"}
+               FAULT_RANGE: "measurement out of range", FAULT_STALE: "stale measurement",
+               FAULT_REFERENCE: "reference out of range"}
 
 # --- gains vector: safety block, then the law's own gains (SI units) ---------------------------
 G_WATCHDOG, G_X_MARGIN, G_P_MAX = range(3)     # samples, m, Pa
