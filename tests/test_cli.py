@@ -1,0 +1,95 @@
+"""The dtaas command on built-in scenarios (kept quick)."""
+
+import csv
+import json
+
+import pytest
+
+from dtaas.cli import main
+
+
+def test_compare_writes_table_metrics_csv_and_figures(tmp_path, capsys):
+    out = tmp_path / "step"
+    assert main(["compare", "step", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "mean abs error [mm]" in printed and "ASMC vs PID [%]" in printed
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["scenario"] == "step"
+    for c in ("pid", "smc", "asmc"):
+        for cyl in ("front", "rear"):
+            m = doc["controllers"][c][cyl]
+            for key in ("mean_abs_error_mm", "max_abs_error_mm", "rms_error_mm",
+                        "settling_time_s"):
+                assert key in m
+    with open(out / "trajectories.csv") as f:
+        header = next(csv.reader(f))
+    for c in ("pid", "smc", "asmc"):
+        for k in ("front", "rear"):
+            for q in ("ref", "x", "u", "p1", "p2"):
+                assert f"{c}_{k}_{q}" in header
+    assert header[0] == "t" and "asmc_front_disturbance_estimate" in header
+    assert (out / "tracking.png").stat().st_size > 10_000
+    assert not any(p.name.startswith(".partial") for p in out.iterdir())
+
+
+def test_compare_refuses_to_overwrite_earlier_results(tmp_path, capsys):
+    out = tmp_path / "r"
+    out.mkdir()
+    (out / "metrics.json").write_text("{}")
+    assert main(["compare", "step", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "holds earlier results" in err and err.count("\n") == 1
+    assert (out / "metrics.json").read_text() == "{}"
+    assert main(["compare", "step", "--out", str(out), "--overwrite"]) == 0
+    assert json.loads((out / "metrics.json").read_text())["scenario"] == "step"
+
+
+def test_run_one_controller(tmp_path):
+    out = tmp_path / "one"
+    assert main(["run", "step-disturbance", "--controller", "asmc", "--out", str(out)]) == 0
+    doc = json.loads((out / "metrics.json").read_text())
+    assert list(doc["controllers"]) == ["asmc"]
+    assert "step" in doc["controllers"]["asmc"]["windows"]
+    assert (out / "disturbance.png").exists()
+
+
+def test_scenarios_lists_the_six_builtins(capsys):
+    assert main(["scenarios"]) == 0
+    names = [line.split()[0] for line in capsys.readouterr().out.splitlines()]
+    assert names == ["step", "step-large", "sine", "step-disturbance", "target",
+                     "target-disturbance"]
+
+
+@pytest.mark.parametrize("args, message", [
+    (["compare", "nosuch"], "not a built-in scenario"),
+    (["compare", "step", "--params", "/nonexistent.toml"], "not found"),
+    (["compare", "step", "--gains", "/nonexistent.toml"], "not found"),
+])
+def test_bad_input_is_one_line_and_exit_code_2(tmp_path, capsys, args, message):
+    assert main(args + ["--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_params_file_changes_the_plant(tmp_path):
+    params = tmp_path / "p.toml"
+    params.write_text("[valve]\ndeadzone_upper = 0.5\ndeadzone_lower = -0.5\n")
+    out = tmp_path / "narrow"
+    assert main(["run", "step", "--controller", "pid", "--params", str(params),
+                 "--out", str(out)]) == 0
+    narrow = json.loads((out / "metrics.json").read_text())
+    assert main(["run", "step", "--controller", "pid", "--out", str(tmp_path / "nom")]) == 0
+    nominal = json.loads((tmp_path / "nom" / "metrics.json").read_text())
+    assert (narrow["controllers"]["pid"]["front"]["mean_abs_error_mm"]
+            != nominal["controllers"]["pid"]["front"]["mean_abs_error_mm"])
+
+
+def test_report_covers_every_scenario_beside_the_paper(tmp_path):
+    out = tmp_path / "rep"
+    assert main(["report", "--out", str(out)]) == 0
+    text = (out / "report.md").read_text()
+    for name in ("step", "step-large", "sine", "step-disturbance", "target",
+                 "target-disturbance"):
+        assert f"## {name} " in text
+        assert (out / name / "tracking.png").exists()
+    assert "28.34 / 18.67 / 13.38" in text          # the paper's step numbers, front
