@@ -15,9 +15,9 @@ import numpy as np
 from .control.controller import Controller, Measurement, Reference
 from .params import Params
 from .plant.equilibrium import equilibrium_state
-from .plant.layout import D_SENSOR_OFFSET, N_CYL_STATE, N_STATE, P1, P2, X, pack
+from .plant.layout import N_STATE, pack
 from .plant.model import rk4_steps
-from .plant.sensors import draw_noise, measure_position, measure_pressure, pack_sensors
+from .plant.sensors import draw_noise, measure_cylinders, pack_sensors
 from .scenario import Scenario
 
 
@@ -28,9 +28,9 @@ class Plant(Protocol):
     def reset(self, x_front: float, x_rear: float) -> None:
         """Start at rest at the given rod positions [m]."""
 
-    def measure(self, position_offset: np.ndarray) -> tuple[Measurement, Measurement]:
-        """Sensor readings of the front and rear cylinders now; ``position_offset`` [m] is
-        the scenario's injected sensor offset of each cylinder (zeros for a real rig)."""
+    def measure(self, disturbance: np.ndarray) -> tuple[Measurement, Measurement]:
+        """Sensor readings of the front and rear cylinders now; ``disturbance`` (2, N_DIST)
+        carries the scenario's injected sensor faults (zeros for a real rig)."""
 
     def hold(self, commands: tuple[float, float], disturbance: np.ndarray) -> None:
         """Apply valve commands [V] for one sample period; ``disturbance`` is (2, N_DIST)."""
@@ -47,6 +47,7 @@ class HydraulicPlant:
         seed = self.params.simulation.seed if seed is None else seed
         self._noise_x, self._noise_p = draw_noise(self.params, n_samples, seed)
         self._work = np.empty((5, N_STATE))
+        self._meas = np.zeros((2, 3))
         self.state = np.zeros(N_STATE)
         self._k_sample = 0
 
@@ -54,18 +55,12 @@ class HydraulicPlant:
         self.state = equilibrium_state(self.params, x_front, x_rear)
         self._k_sample = 0
 
-    def measure(self, position_offset: np.ndarray) -> tuple[Measurement, Measurement]:
+    def measure(self, disturbance: np.ndarray) -> tuple[Measurement, Measurement]:
         k = self._k_sample
-        out = []
-        for i in range(2):
-            o = i * N_CYL_STATE
-            nx = self._noise_x[k, i] if k < len(self._noise_x) else 0.0
-            n1, n2 = self._noise_p[k, i] if k < len(self._noise_p) else (0.0, 0.0)
-            out.append(Measurement(
-                measure_position(self.state[o + X], nx, position_offset[i], self._sn),
-                measure_pressure(self.state[o + P1], n1, self._sn),
-                measure_pressure(self.state[o + P2], n2, self._sn)))
-        return out[0], out[1]
+        noise_x = self._noise_x[k] if k < len(self._noise_x) else np.zeros(2)
+        noise_p = self._noise_p[k] if k < len(self._noise_p) else np.zeros((2, 2))
+        measure_cylinders(self.state, noise_x, noise_p, disturbance, self._sn, self._meas)
+        return (Measurement(*self._meas[0]), Measurement(*self._meas[1]))
 
     def hold(self, commands: tuple[float, float], disturbance: np.ndarray) -> None:
         sim = self.params.simulation
@@ -87,7 +82,7 @@ def run_with_plant(plant: Plant, controllers: tuple[Controller, Controller],
     x_meas = np.empty((len(t), 2))
     u = np.empty((len(t), 2))
     for k in range(len(t)):
-        meas = plant.measure(dist[k, :, D_SENSOR_OFFSET])
+        meas = plant.measure(dist[k])
         new = np.array([c.update(m, Reference(x_ref[k, i], v_ref[k, i]))
                         for i, (c, m) in enumerate(zip(controllers, meas))])
         if not delay:

@@ -16,9 +16,9 @@ from .control.gains import GainSet, load_gains
 from .control.kernel import controller_step
 from .control.layout import KINDS, N_STATE as N_CSTATE
 from .params import Params
-from .plant.layout import D_SENSOR_OFFSET, N_CYL_STATE, N_STATE, P1, P2, V, X, XV, XVD
+from .plant.layout import N_CYL_STATE, N_STATE, P1, P2, V, X, XV, XVD
 from .plant.model import rhs_python
-from .plant.sensors import measure_position, measure_pressure
+from .plant.sensors import measure_cylinders
 from .scenario import Scenario
 from .simulate import prepare
 
@@ -59,15 +59,13 @@ def solve_ivp_loop(scenario: Scenario, controller: str = "asmc", *,
     held = np.zeros(2)
     new = np.zeros(2)
     delay = params.sensors.computation_delay
+    meas = np.zeros((2, 3))
     for k in range(n):
+        measure_cylinders(y, inputs.noise_x[k], inputs.noise_p[k], inputs.dist[k], inputs.sn,
+                          meas)
         for i in range(2):
-            o = i * N_CYL_STATE
-            xm = measure_position(y[o + X], inputs.noise_x[k, i],
-                                  inputs.dist[k, i, D_SENSOR_OFFSET], inputs.sn)
-            p1m = measure_pressure(y[o + P1], inputs.noise_p[k, i, 0], inputs.sn)
-            p2m = measure_pressure(y[o + P2], inputs.noise_p[k, i, 1], inputs.sn)
-            new[i] = controller_step(kind, st[i], g, d, xm, p1m, p2m, inputs.x_ref[k, i],
-                                     inputs.v_ref[k, i], ts)
+            new[i] = controller_step(kind, st[i], g, d, meas[i, 0], meas[i, 1], meas[i, 2],
+                                     inputs.x_ref[k, i], inputs.v_ref[k, i], ts)
         if not delay:
             held[:] = new
         out_y[k] = y

@@ -19,9 +19,9 @@ from .control.kernel import controller_step
 from .control.layout import KINDS, N_STATE as N_CSTATE, S_DHAT, S_FAULT, S_NODES, S_SURFACE
 from .params import Params
 from .plant.equilibrium import equilibrium_state
-from .plant.layout import (D_SENSOR_OFFSET, N_CYL_STATE, N_STATE, P1, P2, V, X, XV, pack)
+from .plant.layout import N_CYL_STATE, N_STATE, P1, P2, V, X, XV, pack
 from .plant.model import rk4_steps
-from .plant.sensors import draw_noise, measure_position, measure_pressure, pack_sensors
+from .plant.sensors import draw_noise, measure_cylinders, pack_sensors
 from .scenario import Scenario
 
 N_DIAG = 4   # surface [m], disturbance estimate [m/s], node count, fault flag
@@ -42,15 +42,14 @@ def closed_loop(kind, gains, design, k, sn, y0, x_ref, v_ref, dist, noise_x, noi
     u_new = np.zeros(2)
     u_held = np.zeros(2)
     h = ts / n_sub
+    meas = np.zeros((2, 3))
     for kk in range(n):
+        measure_cylinders(y, noise_x[kk], noise_p[kk], dist[kk], sn, meas)
         for i in range(2):
-            o = i * N_CYL_STATE
-            xm = measure_position(y[o + X], noise_x[kk, i], dist[kk, i, D_SENSOR_OFFSET], sn)
-            p1m = measure_pressure(y[o + P1], noise_p[kk, i, 0], sn)
-            p2m = measure_pressure(y[o + P2], noise_p[kk, i, 1], sn)
-            out_meas[kk, i, 0], out_meas[kk, i, 1], out_meas[kk, i, 2] = xm, p1m, p2m
-            u_new[i] = controller_step(kind, st[i], gains[i], design[i], xm, p1m, p2m,
-                                       x_ref[kk, i], v_ref[kk, i], ts)
+            out_meas[kk, i, 0], out_meas[kk, i, 1], out_meas[kk, i, 2] = (meas[i, 0],
+                                                                          meas[i, 1], meas[i, 2])
+            u_new[i] = controller_step(kind, st[i], gains[i], design[i], meas[i, 0], meas[i, 1],
+                                       meas[i, 2], x_ref[kk, i], v_ref[kk, i], ts)
             out_diag[kk, i, 0] = st[i, S_SURFACE]
             out_diag[kk, i, 1] = st[i, S_DHAT]
             out_diag[kk, i, 2] = st[i, S_NODES]

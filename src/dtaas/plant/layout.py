@@ -19,9 +19,10 @@ N_STATE = 2 * N_CYL_STATE
 FRONT, REAR = 0, 1
 CYLINDERS = ("front", "rear")
 
-# --- disturbance channels per cylinder, held over each sample ------------------------------
-D_FORCE, D_CMD_OFFSET, D_SPOOL_OFFSET, D_LEAK, D_SENSOR_OFFSET = range(5)
-N_DIST = 5
+# --- disturbance and fault channels per cylinder, held over each sample ----------------------
+(D_FORCE, D_CMD_OFFSET, D_SPOOL_OFFSET, D_LEAK, D_SENSOR_OFFSET, D_SENSOR_NOISE,
+ D_SENSOR_DROPOUT, D_SENSOR_STUCK) = range(8)
+N_DIST = 8
 DISTURBANCE_CHANNELS = {            # name -> (index, unit, meaning)
     "force": (D_FORCE, "N", "external force on the rod, positive extends"),
     "command_offset": (D_CMD_OFFSET, "V", "offset added to the valve command before saturation"),
@@ -29,6 +30,12 @@ DISTURBANCE_CHANNELS = {            # name -> (index, unit, meaning)
                      "full opening"),
     "leak": (D_LEAK, "m^3/s", "leakage flow from the cap-side chamber to tank"),
     "sensor_offset": (D_SENSOR_OFFSET, "m", "offset of the position measurement"),
+    "sensor_noise": (D_SENSOR_NOISE, "-", "extra position and pressure noise, in multiples of "
+                     "the nominal noise (noise burst)"),
+    "sensor_dropout": (D_SENSOR_DROPOUT, "-", "non-zero: the position sensor gives no value "
+                       "(NaN)"),
+    "sensor_stuck": (D_SENSOR_STUCK, "-", "non-zero: all sensors of the cylinder repeat their "
+                     "last reading"),
 }
 
 # --- parameter vector ----------------------------------------------------------------------

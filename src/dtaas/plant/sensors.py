@@ -12,6 +12,8 @@ import numpy as np
 from numba import njit
 
 from ..params import Params
+from .layout import (D_SENSOR_DROPOUT, D_SENSOR_NOISE, D_SENSOR_OFFSET, D_SENSOR_STUCK,
+                     N_CYL_STATE, P1, P2, X)
 
 SN_POS_RES, SN_P_RANGE, SN_P_LSB, SN_QUANT = range(4)
 N_SENSOR = 4
@@ -54,3 +56,23 @@ def measure_pressure(p, noise, sn):
     """Measured chamber pressure [Pa], clipped to the sensor range 0 .. full scale."""
     v = min(max(p + noise, 0.0), sn[SN_P_RANGE])
     return _quantise(v, sn[SN_P_LSB], sn[SN_QUANT] != 0.0)
+
+
+@njit(cache=True)
+def measure_cylinders(y, noise_x, noise_p, dist, sn, out):
+    """Fill ``out`` (2, 3) with the measured position [m] and pressures [Pa] of both cylinders.
+
+    ``noise_x`` (2,), ``noise_p`` (2, 2) are this sample's nominal noise, ``dist`` (2, N_DIST)
+    its disturbance and fault channels: noise bursts scale the noise, a dropout makes the
+    position NaN, a stuck sensor repeats ``out``'s previous content (the last reading).
+    """
+    for i in range(2):
+        if dist[i, D_SENSOR_STUCK] != 0.0:
+            continue
+        o = i * N_CYL_STATE
+        gain = 1.0 + dist[i, D_SENSOR_NOISE]
+        out[i, 0] = measure_position(y[o + X], gain * noise_x[i], dist[i, D_SENSOR_OFFSET], sn)
+        if dist[i, D_SENSOR_DROPOUT] != 0.0:
+            out[i, 0] = math.nan
+        out[i, 1] = measure_pressure(y[o + P1], gain * noise_p[i, 0], sn)
+        out[i, 2] = measure_pressure(y[o + P2], gain * noise_p[i, 1], sn)
