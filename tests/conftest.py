@@ -1,0 +1,31 @@
+"""Shared fixtures of the physics and numerics tests."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dtaas.params import Params
+from dtaas.plant.layout import N_STATE
+from dtaas.plant.model import rk4_steps, zero_disturbance
+
+
+@pytest.fixture(scope="session")
+def clean_params() -> Params:
+    """Nominal plant with sensor noise and quantisation off (deterministic measurements)."""
+    return Params().replace(sensors={"noise": False, "quantisation": False})
+
+
+@pytest.fixture(scope="session")
+def hold():
+    """``hold(y, u, k, duration, h=1e-4, dist=None)``: advance ``y`` in place by RK4 with the
+    commands ``u`` [V] (one per cylinder) held over ``duration`` [s]; returns ``y``."""
+    work = np.empty((5, N_STATE))
+
+    def run(y, u, k, duration, h=1.0e-4, dist=None):
+        n = int(round(duration / h))
+        rk4_steps(y, np.asarray(u, dtype=np.float64), zero_disturbance() if dist is None
+                  else dist, k, h, n, work)
+        return y
+
+    return run
