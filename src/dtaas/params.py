@@ -40,28 +40,55 @@ def _describe_range(meta: dict) -> str:
     return ("a finite number " + " and ".join(parts)).strip() if parts else "a finite number"
 
 
+def shown(value: Any, limit: int = 60) -> str:
+    """``repr`` of a user value for a one-line message, shortened if long."""
+    try:
+        text = repr(value)
+    except ValueError:                          # an integer of more than 4300 digits
+        return "<an integer too long to print>"
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def shown_name(name: Any, limit: int = 80) -> str:
+    """A key or file name for a one-line message: as written if printable, else quoted."""
+    text = str(name)
+    return text if text.isprintable() and len(text) <= limit else shown(text, limit)
+
+
+def finite_number(value: Any) -> bool:
+    """An int or float (not a bool) that is finite as a float (huge TOML integers are not)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
+
+
 def check_value(where: str, name: str, value: Any, meta: dict) -> Any:
     """Check one value against its field's metadata; return it converted, or raise InputError."""
     kind = meta["kind"]
     allowed = _describe_range(meta)
     if kind is bool:
         if not isinstance(value, bool):
-            raise InputError(f"{where}: {name} = {value!r} is not allowed; expected {allowed}")
+            raise InputError(f"{where}: {name} = {shown(value)} is not allowed; expected "
+                             f"{allowed}")
         return value
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise InputError(f"{where}: {name} = {value!r} is not allowed; expected {allowed}"
+        raise InputError(f"{where}: {name} = {shown(value)} is not allowed; expected {allowed}"
                          f" [{meta['unit']}]")
     if kind is int and (not isinstance(value, int) and not float(value).is_integer()):
-        raise InputError(f"{where}: {name} = {value!r} is not allowed; expected an integer")
-    value = kind(value) if math.isfinite(value) else float(value)
+        raise InputError(f"{where}: {name} = {shown(value)} is not allowed; expected an integer")
+    finite = finite_number(value)
+    value = kind(value) if finite else value
     lo, hi = meta["lo"], meta["hi"]
-    bad = not math.isfinite(value)
+    bad = not finite
     if lo is not None:
         bad |= value <= lo if meta["lo_open"] else value < lo
     if hi is not None:
         bad |= value >= hi if meta["hi_open"] else value > hi
     if bad:
-        raise InputError(f"{where}: {name} = {value!r} is not allowed; expected {allowed}"
+        raise InputError(f"{where}: {name} = {shown(value)} is not allowed; expected {allowed}"
                          f" [{meta['unit']}]")
     return value
 
@@ -254,9 +281,9 @@ class Sensors(_Group):
 class Simulation(_Group):
     sample_time: float = _p(1.0e-3, "s", "controller sample time Ts (zero-order hold)",
                             "paper sec. 4.3.1 (1 kHz)", hi=0.1)
-    substeps: int = _p(10, "-", "RK4 plant steps per sample (step Ts/substeps)",
-                       "chosen against Radau, docs/performance.md", lo=1, lo_open=False,
-                       hi=10000, kind=int)
+    substeps: int = _p(5, "-", "RK4 plant steps per sample (step Ts/substeps)",
+                       "within 1e-8 m of Radau on every built-in scenario, "
+                       "docs/performance.md", lo=1, lo_open=False, hi=10000, kind=int)
     seed: int = _p(0, "-", "seed of the sensor noise", "reproducibility", lo=0, lo_open=False,
                    hi=2 ** 63 - 1, kind=int)
 
@@ -304,16 +331,16 @@ def params_from_dict(data: dict[str, Any], *, base: Params | None = None,
     groups = {}
     for table, values in data.items():
         if table not in _GROUPS:
-            raise InputError(f"{where}: unknown table [{table}]; allowed: "
+            raise InputError(f"{where}: unknown table [{shown_name(table)}]; allowed: "
                              f"{', '.join(_GROUPS)}")
         if not isinstance(values, dict):
             raise InputError(f"{where}: [{table}] must be a table of key = value, "
-                             f"got {values!r}")
+                             f"got {shown(values)}")
         cls = _GROUPS[table]
         known = {f.name: f for f in dataclasses.fields(cls)}
         for key, value in values.items():
             if key not in known:
-                raise InputError(f"{where}: unknown key {table}.{key}; allowed: "
+                raise InputError(f"{where}: unknown key {table}.{shown_name(key)}; allowed: "
                                  f"{', '.join(known)}")
             check_value(f"{where}: [{table}]", key, value, known[key].metadata)
         try:
@@ -326,31 +353,42 @@ def params_from_dict(data: dict[str, Any], *, base: Params | None = None,
 def read_toml(path: str | Path, what: str) -> dict[str, Any]:
     """Read a TOML file, turning every way it can be bad into one InputError line."""
     path = Path(path)
-    if not path.exists():
-        raise InputError(f"{what} file {path}: not found")
-    if not path.is_file():
-        raise InputError(f"{what} file {path}: is not a regular file")
+    label = f"{what} file {shown_name(path, 4096)}"
+    try:
+        exists, regular = path.exists(), path.is_file()
+    except OSError as err:                      # e.g. file name too long
+        raise InputError(f"{label}: cannot be read ({err.strerror})") from None
+    if not exists:
+        raise InputError(f"{label}: not found")
+    if not regular:
+        raise InputError(f"{label}: is not a regular file")
     try:
         raw = path.read_bytes()
     except OSError as err:
-        raise InputError(f"{what} file {path}: cannot be read ({err.strerror})") from None
+        raise InputError(f"{label}: cannot be read ({err.strerror})") from None
     if not raw.strip():
-        raise InputError(f"{what} file {path}: is empty; expected TOML")
+        raise InputError(f"{label}: is empty; expected TOML")
     if b"\x00" in raw:
-        raise InputError(f"{what} file {path}: is binary; expected a UTF-8 TOML text file")
+        raise InputError(f"{label}: is binary; expected a UTF-8 TOML text file")
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as err:
-        raise InputError(f"{what} file {path}: is not UTF-8 (byte {err.start}); "
+        raise InputError(f"{label}: is not UTF-8 (byte {err.start}); "
                          f"expected a UTF-8 TOML text file") from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
-        raise InputError(f"{what} file {path}: malformed TOML ({err})") from None
+        raise InputError(f"{label}: malformed TOML ({err})") from None
+    except RecursionError:
+        raise InputError(f"{label}: malformed TOML (arrays or tables nested too deeply)") \
+            from None
+    except ValueError as err:                   # an integer of more than 4300 digits
+        raise InputError(f"{label}: malformed TOML ({str(err).split(';')[0]})") from None
 
 
 def load_params(path: str | Path | None) -> Params:
     """Nominal parameters, overridden by the TOML file ``path`` if given."""
     if path is None:
         return Params()
-    return params_from_dict(read_toml(path, "parameter"), where=f"parameter file {path}")
+    return params_from_dict(read_toml(path, "parameter"),
+                            where=f"parameter file {shown_name(path, 4096)}")

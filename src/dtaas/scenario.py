@@ -19,7 +19,7 @@ import numpy as np
 
 from .errors import InputError
 from .kinematics import inverse_kinematics
-from .params import Params, read_toml
+from .params import Params, finite_number, read_toml, shown, shown_name
 from .plant.layout import CYLINDERS, DISTURBANCE_CHANNELS, N_DIST
 
 _PROFILE_KEYS = {
@@ -190,34 +190,40 @@ def load_scenario(name_or_path: str | Path, params: Params | None = None) -> Sce
         data, where = tomllib.loads(text), f"built-in scenario {name!r}"
     else:
         path = Path(name_or_path)
-        if not path.exists() and path.suffix != ".toml":
+        try:
+            missing = not path.exists()
+        except OSError:                         # e.g. file name too long: read_toml says so
+            missing = False
+        if missing and path.suffix != ".toml":
             raise InputError(f"scenario {name!r}: not a built-in scenario "
                              f"({', '.join(builtin_names())}) and no such file")
-        data, where = read_toml(path, "scenario"), f"scenario file {path}"
+        data, where = read_toml(path, "scenario"), f"scenario file {shown_name(path, 4096)}"
     return _parse(data, where, params)
 
 
 def _num(where: str, key: str, value: Any, *, positive: bool = False,
          nonneg: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise InputError(f"{where}: {key} = {value!r} is not allowed; expected a finite number")
+    if not finite_number(value):
+        raise InputError(f"{where}: {key} = {shown(value)} is not allowed; expected a finite "
+                         f"number")
     if positive and value <= 0:
-        raise InputError(f"{where}: {key} = {value!r} is not allowed; expected a number > 0")
+        raise InputError(f"{where}: {key} = {shown(value)} is not allowed; expected a number > 0")
     if nonneg and value < 0:
-        raise InputError(f"{where}: {key} = {value!r} is not allowed; expected a number >= 0")
+        raise InputError(f"{where}: {key} = {shown(value)} is not allowed; expected a number "
+                         f">= 0")
     return float(value)
 
 
 def _table(where: str, key: str, value: Any) -> dict[str, Any]:
     if not isinstance(value, dict):
-        raise InputError(f"{where}: {key} must be a table, got {value!r}")
+        raise InputError(f"{where}: {key} must be a table, got {shown(value)}")
     return value
 
 
 def _keys(where: str, key: str, table: dict, required: set, optional: set = frozenset()):
     unknown = set(table) - required - optional
     if unknown:
-        raise InputError(f"{where}: unknown key {key}.{sorted(unknown)[0]}; allowed: "
+        raise InputError(f"{where}: unknown key {key}.{shown_name(sorted(unknown)[0])}; allowed: "
                          f"{', '.join(sorted(required | optional))}")
     missing = required - set(table)
     if missing:
@@ -240,8 +246,8 @@ def _series(where: str, key: str, table: dict) -> None:
 def _parse_profile(where: str, key: str, p: Any) -> dict[str, Any]:
     p = dict(_table(where, key, p))
     kind = p.pop("kind", None)
-    if kind not in _PROFILE_KEYS:
-        raise InputError(f"{where}: {key}.kind = {kind!r} is not allowed; expected one of "
+    if not isinstance(kind, str) or kind not in _PROFILE_KEYS:
+        raise InputError(f"{where}: {key}.kind = {shown(kind)} is not allowed; expected one of "
                          f"{', '.join(_PROFILE_KEYS)}")
     opt = _OPTIONAL.get(kind, set())
     _keys(where, key, p, _PROFILE_KEYS[kind] - opt, opt)
@@ -286,7 +292,12 @@ def _parse(data: dict[str, Any], where: str, params: Params) -> Scenario:
           {"description", "paper_figure", "disturbance"})
     name = data["name"]
     if not isinstance(name, str) or not name:
-        raise InputError(f"{where}: name = {name!r} is not allowed; expected a non-empty string")
+        raise InputError(f"{where}: name = {shown(name)} is not allowed; expected a non-empty "
+                         f"string")
+    for key in ("description", "paper_figure"):
+        if not isinstance(data.get(key, ""), str):
+            raise InputError(f"{where}: {key} = {shown(data[key])} is not allowed; expected a "
+                             f"string")
     duration = _num(where, "duration", data["duration"], positive=True)
     ts = params.simulation.sample_time
     if duration < 10 * ts:
@@ -296,7 +307,7 @@ def _parse(data: dict[str, Any], where: str, params: Params) -> Scenario:
     ref = dict(_table(where, "reference", data["reference"]))
     frame = ref.pop("frame", "cylinders")
     if frame not in ("cylinders", "platform"):
-        raise InputError(f"{where}: reference.frame = {frame!r} is not allowed; expected "
+        raise InputError(f"{where}: reference.frame = {shown(frame)} is not allowed; expected "
                          f"'cylinders' or 'platform'")
     names = CYLINDERS if frame == "cylinders" else ("lift", "pitch")
     _keys(where, "reference", ref, set(names))
@@ -310,14 +321,14 @@ def _parse(data: dict[str, Any], where: str, params: Params) -> Scenario:
         key = f"disturbance[{j}]"
         d = dict(_table(where, key, d))
         channel, cyl, shape = d.pop("channel", None), d.pop("cylinder", None), d.pop("shape", None)
-        if channel not in DISTURBANCE_CHANNELS:
-            raise InputError(f"{where}: {key}.channel = {channel!r} is not allowed; expected "
+        if not isinstance(channel, str) or channel not in DISTURBANCE_CHANNELS:
+            raise InputError(f"{where}: {key}.channel = {shown(channel)} is not allowed; expected "
                              f"one of {', '.join(DISTURBANCE_CHANNELS)}")
         if cyl not in (*CYLINDERS, "both"):
-            raise InputError(f"{where}: {key}.cylinder = {cyl!r} is not allowed; expected "
+            raise InputError(f"{where}: {key}.cylinder = {shown(cyl)} is not allowed; expected "
                              f"front, rear or both")
-        if shape not in _DIST_SHAPES:
-            raise InputError(f"{where}: {key}.shape = {shape!r} is not allowed; expected one "
+        if not isinstance(shape, str) or shape not in _DIST_SHAPES:
+            raise InputError(f"{where}: {key}.shape = {shown(shape)} is not allowed; expected one "
                              f"of {', '.join(_DIST_SHAPES)}")
         opt = _DIST_OPTIONAL.get(shape, set()) | ({"stop"} if shape == "step" else set())
         _keys(where, key, d, _DIST_SHAPES[shape] - opt, opt)
@@ -342,7 +353,7 @@ def _parse(data: dict[str, Any], where: str, params: Params) -> Scenario:
         _keys(where, key, w, {"name", "start", "band"}, {"stop", "primary"})
         wname = w["name"]
         if not isinstance(wname, str) or not wname.replace("_", "").replace("-", "").isalnum():
-            raise InputError(f"{where}: {key}.name = {wname!r} is not allowed; expected a "
+            raise InputError(f"{where}: {key}.name = {shown(wname)} is not allowed; expected a "
                              f"word of letters, digits, '-' or '_'")
         start = _per_cylinder(where, f"{key}.start", w["start"], nonneg=True)
         stop = _num(where, f"{key}.stop", w.get("stop", duration), positive=True)
@@ -352,11 +363,14 @@ def _parse(data: dict[str, Any], where: str, params: Params) -> Scenario:
         band = _per_cylinder(where, f"{key}.band", w["band"], positive=True)
         primary = w.get("primary", "mean_abs_error")
         if primary not in _METRICS:
-            raise InputError(f"{where}: {key}.primary = {primary!r} is not allowed; expected "
+            raise InputError(f"{where}: {key}.primary = {shown(primary)} is not allowed; expected "
                              f"one of {', '.join(_METRICS)}")
         windows.append(Window(wname, start, stop, band, primary, paper=(j == 0)))
-    if len({w.name for w in windows}) != len(windows):
-        raise InputError(f"{where}: window names must be unique")
+    wnames = [w.name for w in windows]
+    for j, wname in enumerate(wnames):
+        if wname in wnames[:j]:
+            raise InputError(f"{where}: window[{j}].name = {wname!r} is not allowed; window "
+                             f"names must be unique")
 
     sc = Scenario(name=name, description=str(data.get("description", "")),
                   paper_figure=str(data.get("paper_figure", "")), duration=duration,
@@ -367,12 +381,21 @@ def _parse(data: dict[str, Any], where: str, params: Params) -> Scenario:
 
 
 def _check_stroke(sc: Scenario, where: str, params: Params) -> None:
-    """References must stay inside the stroke [0, L]."""
+    """References must stay inside the stroke [0, L]; references and disturbances finite."""
     t = sc.sample_times(params.simulation.sample_time)
-    pos, vel = sc.references(t, params.platform.spacing)
+    with np.errstate(all="ignore"):             # extreme finite inputs are judged below
+        pos, vel = sc.references(t, params.platform.spacing)
+        dist = [_disturbance(d, t) for d in sc.disturbances]
     stroke = params.cylinder.stroke
     for i, cyl in enumerate(CYLINDERS):
         lo, hi = float(pos[:, i].min()), float(pos[:, i].max())
         if not (np.all(np.isfinite(pos[:, i])) and lo >= 0.0 and hi <= stroke):
             raise InputError(f"{where}: the {cyl} reference leaves the stroke: it spans "
                              f"{lo:g} .. {hi:g} m, allowed 0 .. {stroke:g} m")
+        if not np.all(np.isfinite(vel[:, i])):
+            raise InputError(f"{where}: the {cyl} reference velocity is not finite "
+                             f"(times too close together?); expected a finite velocity")
+    for j, values in enumerate(dist):
+        if not np.all(np.isfinite(values)):
+            raise InputError(f"{where}: disturbance[{j}] is not finite when sampled "
+                             f"(frequency or values too large?); expected finite values")

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
-from ..params import Params, read_toml
+from ..params import Params, finite_number, read_toml, shown, shown_name
 from .layout import (G_ADD_DIST, G_ADD_SURFACE, G_ALPHA, G_BETA, G_CENTRE_RATE, G_DZ_WIDTH, G_KFF,
                      G_E_SCALE, G_EPS, G_GAMMA, G_K1, G_K2, G_K3, G_KD, G_KI, G_KP, G_MAX_NODES,
                      G_MERGE_DIST, G_P_MAX, G_PHI, G_SIGMA, G_TF, G_USE_DZ, G_USE_RBF,
@@ -138,13 +138,16 @@ def _validate(values: Any, where: str) -> dict[str, dict[str, Any]]:
         raise InputError(f"{where}: expected tables [safety], [pid], [smc], [asmc]")
     out = {}
     for section, schema in SCHEMA.items():
-        table = values.get(section)
-        if not isinstance(table, dict):
+        if section not in values:
             raise InputError(f"{where}: missing table [{section}]")
+        table = values[section]
+        if not isinstance(table, dict):
+            raise InputError(f"{where}: [{section}] must be a table of key = value, got "
+                             f"{shown(table)}")
         unknown = set(table) - set(schema)
         if unknown:
-            raise InputError(f"{where}: unknown key {section}.{sorted(unknown)[0]}; allowed: "
-                             f"{', '.join(schema)}")
+            raise InputError(f"{where}: unknown key {section}.{shown_name(sorted(unknown)[0])}; "
+                             f"allowed: {', '.join(schema)}")
         missing = [k for k in schema if k not in table]
         if missing:
             raise InputError(f"{where}: missing key {section}.{missing[0]} "
@@ -153,8 +156,12 @@ def _validate(values: Any, where: str) -> dict[str, dict[str, Any]]:
             out.setdefault(section, {})[key] = _check_gain(where, section, key, table[key], spec)
     extra = set(values) - set(SCHEMA) - {"description", "method"}
     if extra:
-        raise InputError(f"{where}: unknown table [{sorted(extra)[0]}]; allowed: "
+        raise InputError(f"{where}: unknown table [{shown_name(sorted(extra)[0])}]; allowed: "
                          f"{', '.join(SCHEMA)}")
+    for key in ("description", "method"):
+        if not isinstance(values.get(key, ""), str):
+            raise InputError(f"{where}: {key} = {shown(values[key])} is not allowed; expected a "
+                             f"string")
     return out
 
 
@@ -162,18 +169,19 @@ def _check_gain(where: str, section: str, key: str, value: Any, spec: Gain) -> A
     name = f"{section}.{key}"
     if spec.boolean:
         if not isinstance(value, bool):
-            raise InputError(f"{where}: {name} = {value!r} is not allowed; expected true or false")
+            raise InputError(f"{where}: {name} = {shown(value)} is not allowed; expected true "
+                             f"or false")
         return value
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    ok = finite_number(value)
     if ok:
         ok = (value >= spec.lo if spec.lo_closed else value > spec.lo) and value <= spec.hi
     if not ok:
         bound = ">=" if spec.lo_closed else ">"
         upper = f" and <= {spec.hi:g}" if math.isfinite(spec.hi) else ""
-        raise InputError(f"{where}: {name} = {value!r} is not allowed; expected a finite "
+        raise InputError(f"{where}: {name} = {shown(value)} is not allowed; expected a finite "
                          f"number {bound} {spec.lo:g}{upper} [{spec.unit}]")
     if key == "max_nodes" and not float(value).is_integer():
-        raise InputError(f"{where}: {name} = {value!r} is not allowed; expected an integer")
+        raise InputError(f"{where}: {name} = {shown(value)} is not allowed; expected an integer")
     return value
 
 
@@ -184,4 +192,5 @@ def load_gains(name_or_path: str | Path = "paper") -> GainSet:
         text = resources.files("dtaas").joinpath("data", "gains", f"{name}.toml").read_text("utf-8")
         return GainSet(name, _validate(tomllib.loads(text), f"built-in gains {name!r}"))
     path = Path(name_or_path)
-    return GainSet(path.stem, _validate(read_toml(path, "gain"), f"gain file {path}"))
+    return GainSet(path.stem, _validate(read_toml(path, "gain"),
+                                        f"gain file {shown_name(path, 4096)}"))
