@@ -35,6 +35,7 @@ _DIST_SHAPES = {
     "pulse": {"amplitude", "start", "stop"},
     "sine": {"amplitude", "frequency", "start", "stop", "phase"},
     "table": {"times", "values"},
+    "spikes": {"amplitude", "start", "stop", "interval"},
 }
 _DIST_OPTIONAL = {"sine": {"stop", "phase"}}
 _METRICS = ("mean_abs_error", "max_abs_error", "rms_error", "iae", "settling_time")
@@ -42,13 +43,15 @@ _METRICS = ("mean_abs_error", "max_abs_error", "rms_error", "iae", "settling_tim
 
 @dataclass(frozen=True)
 class Window:
-    """A metric window [start, stop) [s] per cylinder, with its settling band [m]."""
+    """A metric window [start, stop) [s] per cylinder, with its settling band [m] and an
+    optional specification ``limit`` of its primary metric [m, or s for settling_time]."""
     name: str
     start: tuple[float, float]
     stop: float
     band: tuple[float, float]
     primary: str
     paper: bool
+    limit: float | None = None
 
 
 @dataclass(frozen=True)
@@ -165,6 +168,13 @@ def _disturbance(d: dict[str, Any], t: np.ndarray) -> np.ndarray:
     if shape == "sine":
         wave = np.sin(2.0 * math.pi * d["frequency"] * (t - d["start"]) + d.get("phase", 0.0))
         return np.where(on, d["amplitude"] * wave, 0.0)
+    if shape == "spikes":     # one-sample pulses at start, start + interval, ... (< stop)
+        out = np.zeros_like(t)
+        if len(t) > 1:
+            times = np.arange(d["start"], d["stop"], d["interval"])
+            idx = np.rint(times / (t[1] - t[0])).astype(np.int64)
+            out[idx[idx < len(t)]] = d["amplitude"]
+        return out
     return np.where(on, d["amplitude"], 0.0)
 
 
@@ -336,8 +346,11 @@ def _parse(data: dict[str, Any], where: str, params: Params) -> Scenario:
             _series(where, key, d)
         else:
             for k2, v in d.items():
-                _num(where, f"{key}.{k2}", v, positive=(k2 == "frequency"),
+                _num(where, f"{key}.{k2}", v, positive=(k2 in ("frequency", "interval")),
                      nonneg=(k2 in ("start", "stop")))
+            if shape == "spikes" and d["interval"] < ts:
+                raise InputError(f"{where}: {key}.interval = {d['interval']:g} s is not "
+                                 f"allowed; expected at least the sample time {ts:g} s")
             if "stop" in d and d["stop"] <= d["start"]:
                 raise InputError(f"{where}: {key}.stop = {d['stop']:g} s must come after "
                                  f"start = {d['start']:g} s")
@@ -350,7 +363,7 @@ def _parse(data: dict[str, Any], where: str, params: Params) -> Scenario:
     for j, w in enumerate(raw):
         key = f"window[{j}]"
         w = _table(where, key, w)
-        _keys(where, key, w, {"name", "start", "band"}, {"stop", "primary"})
+        _keys(where, key, w, {"name", "start", "band"}, {"stop", "primary", "limit"})
         wname = w["name"]
         if not isinstance(wname, str) or not wname.replace("_", "").replace("-", "").isalnum():
             raise InputError(f"{where}: {key}.name = {shown(wname)} is not allowed; expected a "
@@ -365,7 +378,9 @@ def _parse(data: dict[str, Any], where: str, params: Params) -> Scenario:
         if primary not in _METRICS:
             raise InputError(f"{where}: {key}.primary = {shown(primary)} is not allowed; expected "
                              f"one of {', '.join(_METRICS)}")
-        windows.append(Window(wname, start, stop, band, primary, paper=(j == 0)))
+        limit = (_num(where, f"{key}.limit", w["limit"], positive=True) if "limit" in w
+                 else None)
+        windows.append(Window(wname, start, stop, band, primary, paper=(j == 0), limit=limit))
     wnames = [w.name for w in windows]
     for j, wname in enumerate(wnames):
         if wname in wnames[:j]:

@@ -18,11 +18,11 @@ import numpy as np
 
 from ..errors import InputError
 from ..params import Params, finite_number, read_toml, shown, shown_name
-from .layout import (G_ADD_DIST, G_ADD_SURFACE, G_ALPHA, G_BETA, G_CENTRE_RATE, G_DZ_WIDTH, G_KFF,
-                     G_E_SCALE, G_EPS, G_GAMMA, G_K1, G_K2, G_K3, G_KD, G_KI, G_KP, G_MAX_NODES,
-                     G_MERGE_DIST, G_P_MAX, G_PHI, G_SIGMA, G_TF, G_USE_DZ, G_USE_RBF,
-                     G_V_SCALE, G_WATCHDOG, G_WIDTH, G_X_MARGIN, KINDS, N_GAINS,
-                     RBF_MAX_NODES)
+from .layout import (G_ADD_DIST, G_ADD_SURFACE, G_ALPHA, G_BETA, G_CENTRE_RATE, G_DZ_WIDTH,
+                     G_E_SCALE, G_EPS, G_GAMMA, G_K1, G_K2, G_K3, G_KD, G_KFF, G_KI, G_KP,
+                     G_MAX_NODES, G_MERGE_DIST, G_P_MAX, G_PHI, G_SIGMA, G_TF, G_TRACK_LIMIT,
+                     G_TRACK_SAMPLES, G_USE_DZ, G_USE_RBF, G_V_SCALE, G_WATCHDOG, G_WIDTH,
+                     G_X_MARGIN, KINDS, N_GAINS, RBF_MAX_NODES)
 
 MM = 1.0e-3
 
@@ -56,6 +56,10 @@ SCHEMA: dict[str, dict[str, Gain]] = {
                               "for this long is stale (0: off)", lo_closed=True),
         "position_margin": Gain(G_X_MARGIN, "mm", MM, "a position beyond the stroke by more "
                                 "than this is out of range"),
+        "tracking_limit": Gain(G_TRACK_LIMIT, "mm", MM, "a tracking error above this that "
+                               "does not decrease ... (0: supervision off)", lo_closed=True),
+        "tracking_time": Gain(G_TRACK_SAMPLES, "s", "samples", "... for this long is a fault "
+                              "(stuck valve, runaway)", lo_closed=True),
     },
     "pid": {
         "kp": Gain(G_KP, "V/mm", 1.0 / MM, "proportional gain"),

@@ -1,6 +1,7 @@
 """One controller sample with its safety guard: the only entry point the loops call.
 
-A non-finite, out-of-range or stale measurement (or a reference outside the stroke) puts the valve in its safe state (0 V:
+A non-finite, out-of-range or stale measurement, a reference outside the stroke, or a
+tracking error that stays large without decreasing (a stuck valve) puts the valve in its safe state (0 V:
 closed centre, holding position), sets the fault flag and leaves the law's state untouched,
 so that the controller resumes from where it was when good data return.
 """
@@ -13,13 +14,16 @@ from numba import njit
 
 from .asmc import asmc_update
 from .layout import (ASMC, DM_L, DM_ULIM, FAULT_NONE, FAULT_NONFINITE, FAULT_RANGE,
-                     FAULT_REFERENCE, FAULT_STALE,
+                     FAULT_REFERENCE, FAULT_STALE, FAULT_TRACKING, G_TRACK_LIMIT, G_TRACK_SAMPLES,
                      G_P_MAX, G_WATCHDOG, G_X_MARGIN, PID, S_FAULT, S_FAULT_CODE, S_LAST_P1,
-                     S_LAST_P2, S_LAST_X, S_STALE, S_STARTED, SMC)
+                     S_LAST_P2, S_LAST_X, S_STALE, S_STARTED, S_TRACK_COUNT, S_TRACK_PHASE,
+                     S_TRACK_REF, SMC)
 from .pid import pid_update
 from .smc import smc_update
 
 MAX_REFERENCE_SPEED = 10.0   # m/s: far beyond any valve's full-opening speed
+TRACK_CHECK = 50.0           # samples between two looks of the tracking supervision
+TRACK_MIN_STEP = 5.0e-5      # m: progress toward the reference that counts (2.5 x noise)
 
 
 @njit(cache=True)
@@ -28,6 +32,23 @@ def _fault(st, code):
     st[S_FAULT_CODE] = code
     st[S_STARTED] = 0.0          # the PID's derivative filter restarts on good data
     return 0.0
+
+
+@njit(cache=True)
+def _tracking_lost(st, g, x, xr):
+    """Supervision of a stuck valve or a runaway: looking every ``TRACK_CHECK`` samples, the
+    error stays above the limit while the rod does not approach the reference (it moved less
+    than ``TRACK_MIN_STEP`` toward it), for at least ``G_TRACK_SAMPLES`` samples. A large
+    error that is being worked off (a big step, a lagging sine) never trips it."""
+    st[S_TRACK_PHASE] += 1.0
+    if st[S_TRACK_PHASE] >= TRACK_CHECK:
+        st[S_TRACK_PHASE] = 0.0
+        e = x - xr
+        approach = (st[S_TRACK_REF] - x) * (1.0 if e > 0.0 else -1.0)
+        stuck = abs(e) > g[G_TRACK_LIMIT] and approach < TRACK_MIN_STEP
+        st[S_TRACK_COUNT] = st[S_TRACK_COUNT] + TRACK_CHECK if stuck else 0.0
+        st[S_TRACK_REF] = x
+    return st[S_TRACK_COUNT] >= g[G_TRACK_SAMPLES]
 
 
 @njit(cache=True)
@@ -49,6 +70,8 @@ def controller_step(kind, st, g, d, x, p1, p2, xr, vr, dt):
     st[S_LAST_X], st[S_LAST_P1], st[S_LAST_P2] = x, p1, p2
     if g[G_WATCHDOG] > 0.0 and st[S_STALE] >= g[G_WATCHDOG]:
         return _fault(st, FAULT_STALE)
+    if g[G_TRACK_LIMIT] > 0.0 and _tracking_lost(st, g, x, xr):
+        return _fault(st, FAULT_TRACKING)
     if kind == PID:
         u = pid_update(st, g, d, x, xr, vr, dt)
     elif kind == SMC:

@@ -10,22 +10,23 @@ KINDS = {"pid": PID, "smc": SMC, "asmc": ASMC}
 
 # --- state vector -----------------------------------------------------------------------------
 (S_FAULT, S_FAULT_CODE, S_LAST_X, S_LAST_P1, S_LAST_P2, S_STALE, S_SURFACE, S_DHAT, S_NODES,
- S_INTEG, S_DFILT, S_XPREV, S_STARTED, S_U) = range(14)
+ S_INTEG, S_DFILT, S_XPREV, S_STARTED, S_U, S_TRACK_COUNT, S_TRACK_REF, S_TRACK_PHASE) = range(17)
 RBF_MAX_NODES = 40
 RBF_DIM = 3                                    # network input: error, reference velocity, load p
-S_CENTRES = 16                                 # RBF_MAX_NODES x RBF_DIM centres
+S_CENTRES = 20                                 # RBF_MAX_NODES x RBF_DIM centres
 S_WEIGHTS = S_CENTRES + RBF_MAX_NODES * RBF_DIM
 N_STATE = S_WEIGHTS + RBF_MAX_NODES
 
 # fault codes (diagnostics)
-FAULT_NONE, FAULT_NONFINITE, FAULT_RANGE, FAULT_STALE, FAULT_REFERENCE = range(5)
+FAULT_NONE, FAULT_NONFINITE, FAULT_RANGE, FAULT_STALE, FAULT_REFERENCE, FAULT_TRACKING = range(6)
 FAULT_NAMES = {FAULT_NONE: "none", FAULT_NONFINITE: "non-finite measurement",
                FAULT_RANGE: "measurement out of range", FAULT_STALE: "stale measurement",
-               FAULT_REFERENCE: "reference out of range"}
+               FAULT_REFERENCE: "reference out of range",
+               FAULT_TRACKING: "tracking error not decreasing"}
 
 # --- gains vector: safety block, then the law's own gains (SI units) ---------------------------
-G_WATCHDOG, G_X_MARGIN, G_P_MAX = range(3)     # samples, m, Pa
-G0 = 3
+G_WATCHDOG, G_X_MARGIN, G_P_MAX, G_TRACK_LIMIT, G_TRACK_SAMPLES = range(5)   # -, m, Pa, m, -
+G0 = 5
 # PID
 G_KP, G_KI, G_KD, G_TF, G_KFF = G0, G0 + 1, G0 + 2, G0 + 3, G0 + 4
 # SMC and ASMC share the surface and the linear terms
