@@ -3,6 +3,7 @@
 import numpy as np
 
 from dtaas import Params, load_scenario, simulate
+from dtaas.control.layout import FAULT_NONFINITE, FAULT_STALE
 from dtaas.scenario import _parse
 
 P = Params()
@@ -22,7 +23,7 @@ def test_dropout_gives_fault_and_zero_command_only_on_the_faulty_cylinder():
     r = _hold_with("sensor_dropout", 1.0)
     during = (r.t >= 1.0 + 0.002) & (r.t < 1.5)      # the command lags one sample
     assert np.all(np.isnan(r.x_meas[(r.t >= 1.0) & (r.t < 1.5), 0]))
-    assert np.all(r.fault[(r.t >= 1.0) & (r.t < 1.5), 0] == 1.0)
+    assert np.all(r.fault[(r.t >= 1.0) & (r.t < 1.5), 0] == FAULT_NONFINITE)
     assert np.all(r.u[during, 0] == 0.0)
     assert np.all(r.fault[:, 1] == 0.0)
     assert np.all(np.isfinite(r.u)) and np.all(np.isfinite(r.x))
@@ -34,7 +35,7 @@ def test_stuck_sensor_trips_the_watchdog():
     r = _hold_with("sensor_stuck", 1.0)
     stuck = (r.t >= 1.0) & (r.t < 1.5)
     assert np.all(r.x_meas[stuck, 0] == r.x_meas[np.argmax(stuck) - 1, 0])
-    tripped = r.fault[stuck, 0] == 1.0
+    tripped = r.fault[stuck, 0] == FAULT_STALE
     first = np.argmax(tripped)
     assert tripped.any() and np.all(tripped[first:])
     assert abs(r.t[stuck][first] - 1.0 - 0.25) < 0.01       # after the 0.25 s watchdog

@@ -46,10 +46,12 @@ def cli() -> None:
 
 @cli.command()
 def scenarios() -> None:
-    """List the built-in scenarios."""
-    for name in builtin_names():
-        sc = load_scenario(name)
-        click.echo(f"{name:20s} {sc.paper_figure:22s} {sc.duration:5.1f} s  {sc.description}")
+    """List the built-in scenarios (the paper's, then the fault scenarios)."""
+    for group in ("scenarios", "faults"):
+        for name in builtin_names(group):
+            sc = load_scenario(name)
+            click.echo(f"{name:22s} {sc.paper_figure:22s} {sc.duration:5.1f} s  "
+                       f"{sc.description}")
 
 
 def _compare(scenario: str, controllers, out: Path, params_file, gains: str,
@@ -96,6 +98,31 @@ def run(scenario: str, controller: str, out: Path | None, params_file, gains: st
 
 
 @cli.command()
+@click.option("--controller", "controllers", type=click.Choice(CONTROLLERS), multiple=True,
+              help="Controller(s) to run [default: all three].")
+@click.option("--params", "params_file", type=click.Path(dir_okay=False, path_type=Path),
+              default=None, help="TOML file overriding plant parameters.")
+@click.option("--gains", default="paper", show_default=True,
+              help="Gain set: 'paper', 'tuned' or a gain TOML file.")
+def faults(controllers, params_file, gains: str) -> int:
+    """Run the built-in fault scenarios and print the table of outcomes.
+
+    Exit code 1 if any run is neither "in spec" nor "fault detected and safe".
+    """
+    from .faults import judge, outcome_table
+    params = load_params(params_file)
+    gain_set = load_gains(gains)
+    outcomes = []
+    for name in builtin_names("faults"):
+        sc = load_scenario(name, params)
+        for result in run_controllers(sc, controllers or CONTROLLERS, params=params,
+                                      gains=gain_set, progress=_progress).values():
+            outcomes.append(judge(result))
+    click.echo(outcome_table(outcomes))
+    return 0 if all(o.acceptable for o in outcomes) else 1
+
+
+@cli.command()
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path),
               default=Path("results/report"), show_default=True)
 @common_options
@@ -111,7 +138,7 @@ def report(out: Path, params_file, gains: str, overwrite: bool) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Entry point: bad input -> one line on stderr and exit code 2."""
     try:
-        cli.main(args=argv, prog_name="dtaas", standalone_mode=False)
+        code = cli.main(args=argv, prog_name="dtaas", standalone_mode=False)
     except InputError as err:
         click.echo(f"dtaas: error: {err}", err=True)
         return 2
@@ -121,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     except click.ClickException as err:
         err.show()
         return 2
-    return 0
+    return code if isinstance(code, int) else 0
 
 
 if __name__ == "__main__":

@@ -180,23 +180,26 @@ def _disturbance(d: dict[str, Any], t: np.ndarray) -> np.ndarray:
 
 # ------------------------------------------------------------------------------------ loading
 
-def builtin_names() -> list[str]:
-    """Names of the built-in scenarios, in the order of scenarios.md."""
+def builtin_names(group: str = "scenarios") -> list[str]:
+    """Names of the built-in scenarios (``group="faults"``: the fault scenarios), the paper's
+    in the order of scenarios.md."""
     order = ["step", "step-large", "sine", "step-disturbance", "target", "target-disturbance"]
-    found = sorted(p.name[:-5] for p in _builtin_dir().iterdir() if p.name.endswith(".toml"))
+    found = sorted(p.name[:-5] for p in _builtin_dir(group).iterdir()
+                   if p.name.endswith(".toml"))
     return [n for n in order if n in found] + [n for n in found if n not in order]
 
 
-def _builtin_dir():
-    return resources.files("dtaas").joinpath("data", "scenarios")
+def _builtin_dir(group: str):
+    return resources.files("dtaas").joinpath("data", group)
 
 
 def load_scenario(name_or_path: str | Path, params: Params | None = None) -> Scenario:
     """A built-in scenario by name, or a scenario TOML file; validated against ``params``."""
     params = params or Params()
     name = str(name_or_path)
-    if name in builtin_names():
-        text = _builtin_dir().joinpath(f"{name}.toml").read_text("utf-8")
+    group = next((g for g in ("scenarios", "faults") if name in builtin_names(g)), None)
+    if group:
+        text = _builtin_dir(group).joinpath(f"{name}.toml").read_text("utf-8")
         data, where = tomllib.loads(text), f"built-in scenario {name!r}"
     else:
         path = Path(name_or_path)

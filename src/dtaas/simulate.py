@@ -16,7 +16,8 @@ from numba import njit
 from .control.design import pack_design
 from .control.gains import GainSet, load_gains
 from .control.kernel import controller_step
-from .control.layout import KINDS, N_STATE as N_CSTATE, S_DHAT, S_FAULT, S_NODES, S_SURFACE
+from .control.layout import KINDS, S_DHAT, S_FAULT_CODE, S_NODES, S_SURFACE
+from .control.layout import N_STATE as N_CSTATE
 from .params import Params
 from .plant.equilibrium import equilibrium_state
 from .plant.layout import N_CYL_STATE, N_STATE, P1, P2, V, X, XV, pack
@@ -24,7 +25,7 @@ from .plant.model import rk4_steps
 from .plant.sensors import draw_noise, measure_cylinders, pack_sensors
 from .scenario import Scenario
 
-N_DIAG = 4   # surface [m], disturbance estimate [m/s], node count, fault flag
+N_DIAG = 4   # surface [m], disturbance estimate [m/s], node count, fault code
 
 
 @njit(cache=True)
@@ -53,7 +54,7 @@ def closed_loop(kind, gains, design, k, sn, y0, x_ref, v_ref, dist, noise_x, noi
             out_diag[kk, i, 0] = st[i, S_SURFACE]
             out_diag[kk, i, 1] = st[i, S_DHAT]
             out_diag[kk, i, 2] = st[i, S_NODES]
-            out_diag[kk, i, 3] = st[i, S_FAULT]
+            out_diag[kk, i, 3] = st[i, S_FAULT_CODE]
         if not delay:
             u_held[0], u_held[1] = u_new[0], u_new[1]
         out_y[kk] = y
@@ -65,7 +66,11 @@ def closed_loop(kind, gains, design, k, sn, y0, x_ref, v_ref, dist, noise_x, noi
 
 @dataclass(frozen=True)
 class Result:
-    """One closed-loop run: arrays (N, 2) per cylinder [front, rear], SI units."""
+    """One closed-loop run: arrays (N, 2) per cylinder [front, rear], SI units.
+
+    ``fault`` holds the controller's fault code per sample (0: none; names in
+    ``dtaas.control.layout.FAULT_NAMES``).
+    """
     scenario: Scenario
     controller: str
     gains: str

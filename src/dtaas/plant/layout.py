@@ -21,8 +21,8 @@ CYLINDERS = ("front", "rear")
 
 # --- disturbance and fault channels per cylinder, held over each sample ----------------------
 (D_FORCE, D_CMD_OFFSET, D_SPOOL_OFFSET, D_LEAK, D_SENSOR_OFFSET, D_SENSOR_NOISE,
- D_SENSOR_DROPOUT, D_SENSOR_STUCK) = range(8)
-N_DIST = 8
+ D_SENSOR_DROPOUT, D_SENSOR_STUCK, D_SUPPLY_DROP, D_SPOOL_STUCK, D_LEAK_SCALE) = range(11)
+N_DIST = 11
 DISTURBANCE_CHANNELS = {            # name -> (index, unit, meaning)
     "force": (D_FORCE, "N", "external force on the rod, positive extends"),
     "command_offset": (D_CMD_OFFSET, "V", "offset added to the valve command before saturation"),
@@ -36,6 +36,11 @@ DISTURBANCE_CHANNELS = {            # name -> (index, unit, meaning)
                        "(NaN)"),
     "sensor_stuck": (D_SENSOR_STUCK, "-", "non-zero: all sensors of the cylinder repeat their "
                      "last reading"),
+    "supply_drop": (D_SUPPLY_DROP, "-", "fall of the supply pressure at this cylinder's valve, "
+                    "fraction of nominal (0.4: 60 % left)"),
+    "spool_stuck": (D_SPOOL_STUCK, "-", "non-zero: the spool sticks where it is"),
+    "leak_scale": (D_LEAK_SCALE, "-", "extra cross-piston leakage, in multiples of the "
+                   "nominal (99: 100 times)"),
 }
 
 # --- parameter vector ----------------------------------------------------------------------

@@ -1,0 +1,81 @@
+"""Fault injection: the built-in fault scenarios and the judgement of each run.
+
+A run is *safe* when no state is NaN, no chamber pressure exceeds the relief setting by more
+than 5 %, and both rods stay within their stroke. It is *in spec* when, in addition, the
+primary metric of its first window stays within that window's ``limit`` and the controller
+raised no fault; *fault detected and safe* when the controller raised a fault. Anything else
+is reported as it is: *out of spec* (safe) or *UNSAFE*.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import numpy as np
+
+from .control.layout import FAULT_NAMES
+from .metrics import PRIMARY_KEYS, window_metrics
+from .plant.layout import CYLINDERS
+from .simulate import Result
+
+RELIEF_MARGIN = 1.05   # pressures may exceed the relief setting by at most 5 %
+
+
+@dataclass(frozen=True)
+class FaultOutcome:
+    """The judgement of one run (errors in mm, pressures as a fraction of the relief)."""
+    scenario: str
+    controller: str
+    outcome: str
+    primary_value: float | None
+    limit: float
+    peak_pressure_ratio: float
+    stroke_ok: bool
+    finite: bool
+    faults: tuple[str, ...]
+
+    @property
+    def acceptable(self) -> bool:
+        return self.outcome in ("in spec", "fault detected and safe")
+
+
+def judge(result: Result) -> FaultOutcome:
+    """Classify one run of a fault scenario."""
+    window = result.scenario.paper_window()
+    stroke = result.params.cylinder.stroke
+    relief = result.params.supply.relief_pressure
+    arrays = (result.x, result.v, result.p1, result.p2, result.spool, result.u)
+    finite = all(bool(np.all(np.isfinite(a))) for a in arrays)
+    peak = float(max(np.max(result.p1), np.max(result.p2)) / relief) if finite else np.inf
+    stroke_ok = finite and bool(result.x.min() >= 0.0 and result.x.max() <= stroke)
+    safe = finite and peak <= RELIEF_MARGIN and stroke_ok
+    codes = sorted({int(c) for c in np.unique(result.fault) if c > 0})
+    key = PRIMARY_KEYS[window.primary]
+    metrics = window_metrics(result, window)
+    values = [metrics[c][key] for c in CYLINDERS]
+    worst = None if None in values else max(values)
+    scale = 1e3 if key.endswith("_mm") or key.endswith("_mm_s") else 1.0
+    within = worst is not None and worst <= window.limit * scale
+    if not safe:
+        outcome = "UNSAFE"
+    elif codes:
+        outcome = "fault detected and safe"
+    elif within:
+        outcome = "in spec"
+    else:
+        outcome = "out of spec"
+    return FaultOutcome(result.scenario.name, result.controller, outcome, worst,
+                        window.limit * scale, peak, stroke_ok, finite,
+                        tuple(FAULT_NAMES[c] for c in codes))
+
+
+def outcome_table(outcomes: list[FaultOutcome]) -> str:
+    """Plain-text table of the outcomes."""
+    head = ["scenario", "controller", "outcome", "max |e| [mm]", "spec [mm]",
+            "peak p / relief", "in stroke", "faults raised"]
+    rows = [[o.scenario, o.controller, o.outcome,
+             "-" if o.primary_value is None else f"{o.primary_value:.2f}", f"{o.limit:g}",
+             f"{o.peak_pressure_ratio:.3f}", "yes" if o.stroke_ok else "NO",
+             ", ".join(o.faults) or "-"] for o in outcomes]
+    widths = [max(len(str(x)) for x in col) for col in zip(head, *rows)]
+    fmt = lambda r: "  ".join(str(x).ljust(w) for x, w in zip(r, widths))  # noqa: E731
+    return "\n".join([fmt(head), fmt(["-" * w for w in widths])] + [fmt(r) for r in rows])
