@@ -53,11 +53,12 @@ def test_run_one_controller(tmp_path):
     assert (out / "disturbance.png").exists()
 
 
-def test_scenarios_lists_the_six_builtins(capsys):
+def test_scenarios_lists_the_six_paper_scenarios_then_the_faults(capsys):
     assert main(["scenarios"]) == 0
     names = [line.split()[0] for line in capsys.readouterr().out.splitlines()]
-    assert names == ["step", "step-large", "sine", "step-disturbance", "target",
-                     "target-disturbance"]
+    assert names[:6] == ["step", "step-large", "sine", "step-disturbance", "target",
+                         "target-disturbance"]
+    assert len(names) > 6 and all(n.startswith("fault-") for n in names[6:])
 
 
 @pytest.mark.parametrize("args, message", [
