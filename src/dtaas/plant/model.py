@@ -3,6 +3,16 @@
 Sub-models follow model.md sec. 2 and the paper's equation numbers. Every function is a
 numba ``njit`` kernel with an on-disk cache and without ``fastmath`` (bit-reproducible); with
 ``NUMBA_DISABLE_JIT=1`` the same source runs as plain Python.
+
+Speed (docs/performance.md). The kernels use ``error_model="numpy"``: a division by zero gives
+inf/nan instead of raising (no divisor of a valid plant can vanish: volumes, pressure scales,
+the Stribeck velocity, the mass matrix). It is not ``fastmath``: IEEE arithmetic is unchanged,
+but without the exception branches numba can drop the reference counting of the array
+arguments. The per-cylinder rates and the full derivative are inlined (numba IR) into
+``rk4_steps``, so one RK4 substep is a single function without calls other than libm's
+``exp`` and ``tanh``, and what is constant over a sample is computed once per sample. The
+shortcuts below (closed valve edges, saturated bulk modulus, friction at speed, no leak)
+return the same bits as the full expressions.
 """
 
 from __future__ import annotations
@@ -21,15 +31,22 @@ from .layout import (D_CMD_OFFSET, D_FORCE, D_LEAK, D_SPOOL_OFFSET, K_A1, K_A2, 
 
 _SQRT_2E = math.sqrt(2.0 * math.e)
 _LEAK_FADE = 1.0e5   # Pa: a disturbance leak fades out as the chamber nears tank pressure
+# exp(-38) = 3.1e-17 is below half an ulp of 1.0 (2^-54 = 5.6e-17): 1 - exp(-z) == 1.0 exactly
+_EXP_NEGLIGIBLE = 38.0
+_TANH_ONE = 22.0              # glibc's tanh returns exactly +-1.0 for |x| >= 22
+_STRIBECK_NEGLIGIBLE = 60.0   # r^2 beyond which exp(-r^2) r < 7e-26
+
+_JIT = dict(cache=True, error_model="numpy")
+_INLINE = dict(_JIT, inline="always")
 
 
-@njit(cache=True)
+@njit(**_JIT)
 def saturate(u, limit):
     """Valve amplifier input range (paper eq. 8) [V]."""
     return min(max(u, -limit), limit)
 
 
-@njit(cache=True)
+@njit(**_JIT)
 def dead_zone(u, u_vr, u_vs, k_vr, k_vs):
     """Dead zone (paper eqs. 10-11): command [V] -> spool reference [fraction of full opening]."""
     if u > u_vs:
@@ -39,7 +56,7 @@ def dead_zone(u, u_vr, u_vs, k_vr, k_vs):
     return 0.0
 
 
-@njit(cache=True)
+@njit(**_JIT)
 def orifice_flow(k_flow, opening, dp, p_cr):
     """Turbulent orifice flow with laminar regularisation [m^3/s] (model.md sec. 2).
 
@@ -48,15 +65,25 @@ def orifice_flow(k_flow, opening, dp, p_cr):
     return k_flow * opening * dp / math.sqrt(math.sqrt(dp * dp + p_cr * p_cr))
 
 
-@njit(cache=True)
+@njit(**_JIT)
 def bulk_modulus(p, k):
-    """Effective bulk modulus [Pa], falling smoothly to a floor near the cavitation pressure."""
+    """Effective bulk modulus [Pa], falling smoothly to a floor near the cavitation pressure.
+
+    ``beta (1 - exp(-(p - p_cav)/p_air))`` above ``p_cav``, floored at ``beta * min_fraction``.
+    Beyond ``_EXP_NEGLIGIBLE`` scales (0.76 MPa nominal) the bracket is exactly 1.0 in float64,
+    so neither the division nor ``exp`` is evaluated there (the same bits).
+    """
     d = p - k[K_PCAV]
-    frac = 1.0 - math.exp(-d / k[K_PAIR]) if d > 0.0 else 0.0
+    if d > _EXP_NEGLIGIBLE * k[K_PAIR]:
+        frac = 1.0
+    elif d > 0.0:
+        frac = 1.0 - math.exp(-d / k[K_PAIR])
+    else:
+        frac = 0.0
     return k[K_BETA] * max(frac, k[K_BMIN])
 
 
-@njit(cache=True)
+@njit(**_JIT)
 def relief_flow(p, k):
     """Port relief to tank [m^3/s]: gain times the smoothed overpressure."""
     d = p - k[K_PRELIEF]
@@ -64,17 +91,44 @@ def relief_flow(p, k):
     return k[K_KRELIEF] * 0.5 * (d + math.sqrt(d * d + w * w))
 
 
-@njit(cache=True)
+@njit(**_JIT)
+def coulomb_velocity(k):
+    """Velocity scale of the Coulomb ``tanh`` [m/s]: the Stribeck velocity / (10 sqrt 2)."""
+    return k[K_VST] / (10.0 * math.sqrt(2.0))
+
+
+@njit(**_JIT)
 def friction_force(v, k):
     """Stribeck + Coulomb + viscous friction [N] (Simscape Translational Friction form)."""
-    v_st = k[K_VST]
-    v_coul = v_st / (10.0 * math.sqrt(2.0))
-    r = v / v_st
-    return (_SQRT_2E * (k[K_FBRK] - k[K_FC]) * math.exp(-r * r) * r
-            + k[K_FC] * math.tanh(v / v_coul) + k[K_BV] * v)
+    return _friction(v, k, coulomb_velocity(k))
 
 
-@njit(cache=True)
+@njit(**_INLINE)
+def _friction(v, k, v_coul):
+    """``friction_force`` with the Coulomb velocity scale precomputed.
+
+    ``sqrt(2e) (F_brk - F_C) exp(-r^2) r + F_C tanh(v / v_coul) + b v`` with ``r = v / v_st``.
+    At speed the first two terms are evaluated without ``exp``/``tanh`` where that gives the
+    same bits: ``tanh`` is exactly +-1.0 beyond 22 (glibc returns +-1 there), and once
+    ``r^2 > 60`` the Stribeck term is below 2e-19 F_C (for |F_brk - F_C| < 1e6 F_C), under
+    half an ulp of the Coulomb term (5.6e-17 F_C), so adding it changes nothing.
+    """
+    r = v / k[K_VST]
+    a = v / v_coul
+    fc, dfb = k[K_FC], k[K_FBRK] - k[K_FC]
+    if a >= _TANH_ONE:
+        coulomb = fc
+    elif a <= -_TANH_ONE:
+        coulomb = -fc
+    else:
+        coulomb = fc * math.tanh(a)
+    r2 = r * r
+    if r2 > _STRIBECK_NEGLIGIBLE and abs(a) >= _TANH_ONE and abs(dfb) < 1.0e6 * fc:
+        return coulomb + k[K_BV] * v
+    return _SQRT_2E * dfb * math.exp(-r * r) * r + coulomb + k[K_BV] * v
+
+
+@njit(**_JIT)
 def end_stop_force(x, v, k):
     """Spring-damper contact beyond [0, L] [N]; it pushes, never pulls."""
     if x < 0.0:
@@ -85,21 +139,40 @@ def end_stop_force(x, v, k):
     return 0.0
 
 
-@njit(cache=True)
+@njit(**_JIT)
 def valve_flows(opening, p1, p2, k):
-    """Four-edge valve: (Q_PA - Q_AT, Q_PB - Q_BT) [m^3/s] for a spool opening in [-1, 1]."""
+    """Four-edge valve: (Q_PA - Q_AT, Q_PB - Q_BT) [m^3/s] for a spool opening in [-1, 1].
+
+    Each edge passes its orifice flow (P->A and B->T open for ``opening > 0``, A->T and P->B
+    for ``opening < 0``) plus the laminar null leakage. A closed edge's orifice term is
+    exactly zero, so it is not evaluated (two square roots saved per closed edge).
+    """
     ps, pt, pcr, kf, cn = k[K_PS], k[K_PT], k[K_PCR], k[K_KFLOW], k[K_CNULL]
     kb = kf * k[K_M]
-    op = max(opening, 0.0)
-    on = max(-opening, 0.0)
-    q_pa = orifice_flow(kf, op, ps - p1, pcr) + cn * (ps - p1)
-    q_at = orifice_flow(kf, on, p1 - pt, pcr) + cn * (p1 - pt)
-    q_pb = orifice_flow(kb, on, ps - p2, pcr) + cn * (ps - p2)
-    q_bt = orifice_flow(kb, op, p2 - pt, pcr) + cn * (p2 - pt)
+    q_pa = cn * (ps - p1)
+    q_at = cn * (p1 - pt)
+    q_pb = cn * (ps - p2)
+    q_bt = cn * (p2 - pt)
+    if opening > 0.0:
+        q_pa += orifice_flow(kf, opening, ps - p1, pcr)
+        q_bt += orifice_flow(kb, opening, p2 - pt, pcr)
+    elif opening < 0.0:
+        q_at += orifice_flow(kf, -opening, p1 - pt, pcr)
+        q_pb += orifice_flow(kb, -opening, ps - p2, pcr)
     return q_pa - q_at, q_pb - q_bt
 
 
-@njit(cache=True)
+@njit(**_JIT)
+def spool_reference(u, dist, i, k):
+    """Command path of cylinder ``i``: command [V] -> spool reference [fraction of full].
+
+    Offset, saturation, dead zone, null shift (paper eqs. 8, 10, 11).
+    """
+    uc = saturate(u + dist[i, D_CMD_OFFSET], k[K_ULIM])
+    return dead_zone(uc, k[K_UVR], k[K_UVS], k[K_KVR], k[K_KVS]) + dist[i, D_SPOOL_OFFSET]
+
+
+@njit(**_JIT)
 def cylinder_rates(y, i, u, dist, k, dydt):
     """Hydraulic and spool derivatives of cylinder ``i``; returns its net hydraulic force [N].
 
@@ -107,34 +180,49 @@ def cylinder_rates(y, i, u, dist, k, dydt):
     ``dp1/dt = beta/V1 (Q_PA - Q_AT - A1 v - Ci (p1-p2) - Ce p1 - Q_relief - Q_leak)``,
     ``dp2/dt = beta/V2 (Q_PB - Q_BT + A2 v + Ci (p1-p2) - Ce p2 - Q_relief)``.
     """
+    return _cylinder_rates(y, i, spool_reference(u, dist, i, k), dist, k, dydt,
+                           coulomb_velocity(k))
+
+
+@njit(**_INLINE)
+def _cylinder_rates(y, i, xv_ref, dist, k, dydt, v_coul):
+    """``cylinder_rates`` with the per-sample constants (spool reference, v_coul) given."""
     o = i * N_CYL_STATE
     x, v, p1, p2, xv, xvd = y[o + X], y[o + V], y[o + P1], y[o + P2], y[o + XV], y[o + XVD]
     a1, a2 = k[K_A1], k[K_A2]
-    # command path: offset, saturation, dead zone, null shift, 2nd-order spool (eqs. 8, 10, 11)
-    uc = saturate(u + dist[i, D_CMD_OFFSET], k[K_ULIM])
-    xv_ref = dead_zone(uc, k[K_UVR], k[K_UVS], k[K_KVR], k[K_KVS]) + dist[i, D_SPOOL_OFFSET]
+    # 2nd-order spool toward the held reference, clipped at full opening (stroke limit)
     wv = k[K_WV]
     dydt[o + XV] = xvd
     dydt[o + XVD] = wv * wv * (xv_ref - xv) - 2.0 * k[K_ZV] * wv * xvd
     q_a, q_b = valve_flows(min(max(xv, -1.0), 1.0), p1, p2, k)
     q_int = k[K_CI] * (p1 - p2)
-    fade = min(max((p1 - k[K_PT]) / _LEAK_FADE, 0.0), 1.0)
+    # a disturbance leak fades out near tank pressure; without a leak the term is exactly 0
+    leak = dist[i, D_LEAK]
+    if leak != 0.0:
+        leak = leak * min(max((p1 - k[K_PT]) / _LEAK_FADE, 0.0), 1.0)
     v1 = k[K_V01] + a1 * x
     v2 = k[K_V02] + a2 * (k[K_L] - x)
     dydt[o + P1] = bulk_modulus(p1, k) / v1 * (q_a - a1 * v - q_int - k[K_CE] * p1
-                                               - relief_flow(p1, k) - dist[i, D_LEAK] * fade)
+                                               - relief_flow(p1, k) - leak)
     dydt[o + P2] = bulk_modulus(p2, k) / v2 * (q_b + a2 * v + q_int - k[K_CE] * p2
                                                - relief_flow(p2, k))
     dydt[o + X] = v
-    return (a1 * p1 - a2 * p2 - friction_force(v, k) + end_stop_force(x, v, k)
+    return (a1 * p1 - a2 * p2 - _friction(v, k, v_coul) + end_stop_force(x, v, k)
             + dist[i, D_FORCE])
 
 
-@njit(cache=True)
+@njit(**_JIT)
 def rhs(y, u, dist, k, dydt):
     """Full truth-model derivative (12 states) for held commands ``u`` [V] and disturbances."""
-    f1 = cylinder_rates(y, 0, u[0], dist, k, dydt) - k[K_G1]
-    f2 = cylinder_rates(y, 1, u[1], dist, k, dydt) - k[K_G2]
+    _rhs(y, spool_reference(u[0], dist, 0, k), spool_reference(u[1], dist, 1, k), dist, k,
+         dydt, coulomb_velocity(k))
+
+
+@njit(**_INLINE)
+def _rhs(y, xv_ref0, xv_ref1, dist, k, dydt, v_coul):
+    """``rhs`` with the per-sample constants given (inlined into ``rk4_steps``)."""
+    f1 = _cylinder_rates(y, 0, xv_ref0, dist, k, dydt, v_coul) - k[K_G1]
+    f2 = _cylinder_rates(y, 1, xv_ref1, dist, k, dydt, v_coul) - k[K_G2]
     # rigid platform: [M11 M12; M12 M22] acc = F - G (model.md sec. 2)
     m11, m12, m22 = k[K_M11], k[K_M12], k[K_M22]
     det = m11 * m22 - m12 * m12
@@ -142,24 +230,27 @@ def rhs(y, u, dist, k, dydt):
     dydt[N_CYL_STATE + V] = (m11 * f2 - m12 * f1) / det
 
 
-@njit(cache=True)
+@njit(**_JIT)
 def rk4_steps(y, u, dist, k, h, n, work):
     """Advance ``y`` in place by ``n`` classical RK4 steps of ``h`` [s] with held inputs.
 
-    ``work`` is a (5, N_STATE) scratch array (k1..k4 and the stage state).
+    ``work`` is a (5, N_STATE) scratch array (k1..k4 and the stage state). What is constant
+    over the sample (spool references, the Coulomb velocity scale) is computed once.
     """
     k1, k2, k3, k4, ys = work[0], work[1], work[2], work[3], work[4]
+    r0, r1 = spool_reference(u[0], dist, 0, k), spool_reference(u[1], dist, 1, k)
+    vc = coulomb_velocity(k)
     for _ in range(n):
-        rhs(y, u, dist, k, k1)
+        _rhs(y, r0, r1, dist, k, k1, vc)
         for j in range(N_STATE):
             ys[j] = y[j] + 0.5 * h * k1[j]
-        rhs(ys, u, dist, k, k2)
+        _rhs(ys, r0, r1, dist, k, k2, vc)
         for j in range(N_STATE):
             ys[j] = y[j] + 0.5 * h * k2[j]
-        rhs(ys, u, dist, k, k3)
+        _rhs(ys, r0, r1, dist, k, k3, vc)
         for j in range(N_STATE):
             ys[j] = y[j] + h * k3[j]
-        rhs(ys, u, dist, k, k4)
+        _rhs(ys, r0, r1, dist, k, k4, vc)
         for j in range(N_STATE):
             y[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
 

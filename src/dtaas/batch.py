@@ -1,0 +1,239 @@
+"""Many independent closed-loop runs in one call, on all cores, with identical results.
+
+    jobs = [Job("target", "asmc", params=perturbed_params(Params(), rng), seed=i)
+            for i in range(200)]
+    out = run_batch(jobs)                  # list of dicts, in job order
+    out[0]["metrics"]["front"]["mean_abs_error_mm"]
+
+Each job is one :func:`dtaas.simulate.simulate` call (the compiled loop) followed by
+:func:`dtaas.metrics.result_metrics`. Jobs run in worker processes (``concurrent.futures``
+with the ``forkserver`` start method where available, else ``spawn``); every worker loads
+the same on-disk compiled kernels. A job's result depends only on the job itself (its
+scenario, controller, plant and design parameters, gains and noise seed), never on which
+worker ran it or in which order, so a batch gives bit for bit the same numbers with one
+worker or many (tests/test_batch.py).
+
+:func:`perturbed_params` draws a plant for Monte Carlo robustness studies within the ranges
+of model.md sec. 4.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import multiprocessing
+import os
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any, Callable, Iterable, NamedTuple, Sequence
+
+import numpy as np
+
+from .control.gains import BUILTIN, GainSet, load_gains
+from .metrics import result_metrics
+from .params import Params
+from .scenario import Scenario, builtin_names, load_scenario
+from .simulate import simulate
+
+ARRAY_FIELDS = ("t", "x", "v", "p1", "p2", "spool", "u", "x_meas", "x_ref", "v_ref", "surface",
+                "disturbance_estimate", "nodes", "fault")
+
+
+class Job(NamedTuple):
+    """One run: a scenario (built-in name, file path or :class:`Scenario`), a controller
+    (``pid``, ``smc``, ``asmc``), the plant ``params`` (None: nominal), a gain set (name,
+    file or :class:`GainSet`), the noise ``seed`` (None: ``params.simulation.seed``) and what
+    the controller believes, ``design_params`` (None: the plant itself)."""
+    scenario: str | Scenario = "target"
+    controller: str = "asmc"
+    params: Params | None = None
+    gains: str | GainSet = "paper"
+    seed: int | None = None
+    design_params: Params | None = None
+
+
+# --- Monte Carlo draws ----------------------------------------------------------------------
+# (table, key): (low, high), the robustness ranges of model.md sec. 4, drawn uniformly.
+PERTURBATION_RANGES: dict[tuple[str, str], tuple[float, float]] = {
+    ("fluid", "density"): (850.0, 900.0),                     # kg/m^3
+    ("fluid", "bulk_modulus"): (0.7e9, 1.7e9),                # Pa
+    ("supply", "supply_pressure"): (10.0e6, 21.0e6),          # Pa (relief follows, below)
+    ("cylinder", "dead_volume_cap"): (1.0e-4, 5.0e-4),        # m^3
+    ("cylinder", "dead_volume_rod"): (1.0e-4, 5.0e-4),        # m^3
+    ("cylinder", "internal_leakage"): (0.0, 1.0e-12),         # m^3/(s Pa)
+    ("valve", "discharge_coefficient"): (0.6, 0.7),           # -
+    ("valve", "gradient_ratio"): (0.5, 1.0),                  # -
+    ("valve", "deadzone_lower"): (-2.0, -0.5),                # V
+    ("valve", "deadzone_upper"): (0.5, 2.0),                  # V
+    ("valve", "spool_frequency"): (10.0, 60.0),               # Hz
+    ("platform", "mass"): (1500.0, 3000.0),                   # kg
+    ("platform", "cg_offset"): (0.0, 0.3),                    # m
+    ("friction", "coulomb"): (300.0, 2000.0),                 # N
+}
+RATED_FLOW_SCALE = (0.5, 2.0)   # valve rated flow 8-32 L/min around the nominal 16 L/min
+
+
+def perturbed_params(base: Params | None = None,
+                     rng: np.random.Generator | int | None = None) -> Params:
+    """A plant drawn uniformly within the robustness ranges of model.md sec. 4.
+
+    Every entry of :data:`PERTURBATION_RANGES` is drawn, and the valve port area is scaled
+    by a factor in :data:`RATED_FLOW_SCALE` (the rated flow). The port relief keeps its
+    nominal ratio to the supply pressure (17.5 / 16), so that a high supply stays below it.
+    Everything else (geometry, sensors, simulation settings) is taken from ``base``. The
+    draws come in a fixed order from ``rng`` (a Generator or a seed), so a seed gives a plant.
+    """
+    base = base or Params()
+    rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    changes: dict[str, dict[str, float]] = {}
+    for (table, key), (lo, hi) in PERTURBATION_RANGES.items():
+        changes.setdefault(table, {})[key] = float(rng.uniform(lo, hi))
+    changes["valve"]["port_area"] = base.valve.port_area * float(rng.uniform(*RATED_FLOW_SCALE))
+    ratio = base.supply.relief_pressure / base.supply.supply_pressure
+    changes["supply"]["relief_pressure"] = changes["supply"]["supply_pressure"] * ratio
+    return base.replace(**changes)
+
+
+# --- running --------------------------------------------------------------------------------
+# Built-in scenarios and gain sets are package data: each process parses them once. Files
+# given by path are read for every job (they may change between two batches).
+@functools.lru_cache(maxsize=None)
+def _builtin_gains(name: str) -> GainSet:
+    return load_gains(name)
+
+
+@functools.lru_cache(maxsize=256)
+def _builtin_scenario(name: str, sample_time: float, spacing: float, stroke: float) -> Scenario:
+    # load_scenario uses the plant only to check the stroke at the sample times
+    base = Params()
+    plant = base.replace(simulation={"sample_time": sample_time},
+                         platform={"spacing": spacing}, cylinder={"stroke": stroke})
+    return load_scenario(name, plant)
+
+
+def _resolve_scenario(scenario: str | os.PathLike | Scenario, params: Params) -> Scenario:
+    if isinstance(scenario, Scenario):
+        return scenario
+    if str(scenario) in builtin_names():
+        return _builtin_scenario(str(scenario), params.simulation.sample_time,
+                                 params.platform.spacing, params.cylinder.stroke)
+    return load_scenario(scenario, params)
+
+
+def _resolve_gains(gains: str | os.PathLike | GainSet) -> GainSet:
+    if isinstance(gains, GainSet):
+        return gains
+    return _builtin_gains(str(gains)) if str(gains) in BUILTIN else load_gains(gains)
+
+
+def run_job(job: Job | Sequence[Any], arrays: bool = False) -> dict[str, Any]:
+    """Run one job in this process: ``{"metrics": ..., "error": None, ...}``.
+
+    A job that cannot run (bad input, a failing simulation) gives ``"error"``: a one-line
+    message, and ``"metrics"``: None, instead of stopping the batch.
+    """
+    job = Job(*job)
+    out: dict[str, Any] = {"scenario": getattr(job.scenario, "name", str(job.scenario)),
+                           "controller": job.controller, "seed": job.seed, "error": None,
+                           "metrics": None}
+    try:
+        params = job.params or Params()
+        scenario = _resolve_scenario(job.scenario, params)
+        gains = _resolve_gains(job.gains)
+        result = simulate(scenario, job.controller, params=params, gains=gains,
+                          design_params=job.design_params, seed=job.seed)
+        out["gains"], out["seed"] = result.gains, result.seed
+        out["metrics"] = result_metrics(result)
+        if arrays:
+            out["arrays"] = {name: getattr(result, name) for name in ARRAY_FIELDS}
+    except Exception as err:      # noqa: BLE001 - one bad draw must not stop a Monte Carlo
+        out["error"] = f"{type(err).__name__}: {err}".splitlines()[0]
+    return out
+
+
+def _run_chunk(chunk: list[tuple[int, Job]], arrays: bool) -> list[tuple[int, dict]]:
+    return [(i, run_job(job, arrays)) for i, job in chunk]
+
+
+def _warm() -> None:
+    """Load (or compile, on an empty cache) the closed loop once, in this process."""
+    sc = load_scenario(builtin_names()[0])
+    simulate(dataclasses.replace(sc, duration=0.02), "asmc")
+
+
+def _context(start_method: str | None):
+    """``forkserver`` (fork-safe with the BLAS threads numpy starts; the server imports dtaas
+    once for all pools of this process) where available, else ``spawn``; or as asked."""
+    if start_method is None:
+        methods = multiprocessing.get_all_start_methods()
+        start_method = "forkserver" if "forkserver" in methods else "spawn"
+    ctx = multiprocessing.get_context(start_method)
+    if start_method == "forkserver":
+        ctx.set_forkserver_preload(["dtaas.batch"])
+    return ctx
+
+
+def available_cores() -> int:
+    """CPUs this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:                      # not on Linux
+        return os.cpu_count() or 1
+
+
+def run_batch(jobs: Iterable[Job | Sequence[Any]], workers: int | None = None, *,
+              progress: Callable[[int, int], None] | bool | None = None,
+              arrays: bool = False, chunksize: int | None = None,
+              start_method: str | None = None) -> list[dict[str, Any]]:
+    """Run ``jobs`` on ``workers`` processes (None: every available core); results in order.
+
+    Each result is the dict of :func:`run_job` plus ``"index"``, the job's position; with
+    ``arrays`` it also holds the run's arrays (:data:`ARRAY_FIELDS`, SI units, (N, 2)).
+    ``progress(done, total)`` is called as chunks finish (``True``: a line on stderr).
+    ``workers=1`` runs in this process. The numbers do not depend on ``workers``,
+    ``chunksize`` or ``start_method`` (a ``multiprocessing`` start method; the default is
+    ``forkserver``, and ``fork`` starts faster where it is safe). As with any
+    ``multiprocessing`` code, a script calling this needs the ``if __name__ == "__main__":``
+    guard.
+    """
+    jobs = [Job(*j) for j in jobs]
+    n = len(jobs)
+    if progress is True:
+        progress = _print_progress
+    workers = available_cores() if workers is None else int(workers)
+    if workers < 1:
+        raise ValueError(f"workers = {workers}: need at least 1")
+    workers = min(workers, max(n, 1))
+    if chunksize is None:
+        chunksize = max(1, -(-n // (workers * 4)))
+    chunks = [list(enumerate(jobs))[i:i + chunksize] for i in range(0, n, chunksize)]
+    results: list[dict[str, Any] | None] = [None] * n
+    done = 0
+    if workers == 1:
+        stream = (_run_chunk(c, arrays) for c in chunks)
+        pool = None
+    else:
+        _warm()                     # fill the compile cache once, before the workers read it
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=_context(start_method))
+        stream = pool.map(_run_chunk, chunks, [arrays] * len(chunks))
+    try:
+        for part in stream:
+            for i, res in part:
+                res["index"] = i
+                results[i] = res
+            done += len(part)
+            if progress:
+                progress(done, n)
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+    return results  # type: ignore[return-value]
+
+
+def _print_progress(done: int, total: int) -> None:
+    print(f"\r{done}/{total} runs", end="\n" if done == total else "", file=sys.stderr,
+          flush=True)
+
+
+__all__ = ["ARRAY_FIELDS", "Job", "PERTURBATION_RANGES", "RATED_FLOW_SCALE", "available_cores",
+           "perturbed_params", "run_batch", "run_job"]
