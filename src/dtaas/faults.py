@@ -26,6 +26,7 @@ class FaultOutcome:
     scenario: str
     controller: str
     outcome: str
+    metric: str
     primary_value: float | None
     limit: float
     peak_pressure_ratio: float
@@ -63,17 +64,18 @@ def judge(result: Result) -> FaultOutcome:
         outcome = "in spec"
     else:
         outcome = "out of spec"
-    return FaultOutcome(result.scenario.name, result.controller, outcome, worst,
+    return FaultOutcome(result.scenario.name, result.controller, outcome, key, worst,
                         window.limit * scale, peak, stroke_ok, finite,
                         tuple(FAULT_NAMES[c] for c in codes))
 
 
 def outcome_table(outcomes: list[FaultOutcome]) -> str:
     """Plain-text table of the outcomes."""
-    head = ["scenario", "controller", "outcome", "max |e| [mm]", "spec [mm]",
+    head = ["scenario", "controller", "outcome", "judged on", "value", "spec",
             "peak p / relief", "in stroke", "faults raised"]
-    rows = [[o.scenario, o.controller, o.outcome,
-             "-" if o.primary_value is None else f"{o.primary_value:.2f}", f"{o.limit:g}",
+    rows = [[o.scenario, o.controller, o.outcome, o.metric,
+             "never settles" if o.primary_value is None else f"{o.primary_value:.2f}",
+             f"<= {o.limit:g}",
              f"{o.peak_pressure_ratio:.3f}", "yes" if o.stroke_ok else "NO",
              ", ".join(o.faults) or "-"] for o in outcomes]
     widths = [max(len(str(x)) for x in col) for col in zip(head, *rows)]

@@ -292,6 +292,28 @@ def _parse_profile(where: str, key: str, p: Any) -> dict[str, Any]:
     return p
 
 
+# channels whose values are bounded: (lowest allowed, highest allowed), both exclusive
+_CHANNEL_RANGE = {"supply_drop": (-1.0, 1.0), "leak_scale": (-1.0, math.inf),
+                  "sensor_noise": (-1.0, math.inf)}
+
+
+def _check_channel_range(where: str, key: str, channel: str, shape: str,
+                         d: dict[str, Any]) -> None:
+    if channel not in _CHANNEL_RANGE:
+        return
+    lo, hi = _CHANNEL_RANGE[channel]
+    if shape == "table":
+        values = d["values"]
+    elif shape == "sine":
+        values = [d["amplitude"], -d["amplitude"]]
+    else:
+        values = [d["amplitude"], 0.0]
+    for v in values:
+        if not lo < v < hi:
+            raise InputError(f"{where}: {key} of channel {channel} reaches {v:g}; allowed "
+                             f"between {lo:g} and {hi:g} (exclusive)")
+
+
 def _per_cylinder(where: str, key: str, value: Any, **kw) -> tuple[float, float]:
     if isinstance(value, dict):
         _keys(where, key, value, set(CYLINDERS))
@@ -357,6 +379,7 @@ def _parse(data: dict[str, Any], where: str, params: Params) -> Scenario:
             if "stop" in d and d["stop"] <= d["start"]:
                 raise InputError(f"{where}: {key}.stop = {d['stop']:g} s must come after "
                                  f"start = {d['start']:g} s")
+        _check_channel_range(where, key, channel, shape, d)
         disturbances.append({"channel": channel, "cylinder": cyl, "shape": shape, **d})
 
     windows = []

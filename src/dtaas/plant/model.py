@@ -22,7 +22,8 @@ import math
 import numpy as np
 from numba import njit
 
-from .layout import (D_CMD_OFFSET, D_FORCE, D_LEAK, D_SPOOL_OFFSET, K_A1, K_A2, K_BETA,
+from .layout import (D_CMD_OFFSET, D_FORCE, D_LEAK, D_LEAK_SCALE, D_SPOOL_OFFSET,
+                     D_SPOOL_STUCK, D_SUPPLY_DROP, K_A1, K_A2, K_BETA,
                      K_BMIN, K_BV, K_CE, K_CI, K_CNULL, K_CSTOP, K_FBRK, K_FC, K_G1, K_G2,
                      K_KFLOW, K_KRELIEF, K_KSTOP, K_KVR, K_KVS, K_L, K_M, K_M11, K_M12, K_M22,
                      K_PAIR, K_PCAV, K_PCR, K_PRELIEF, K_PS, K_PT, K_RELIEF_W, K_ULIM, K_UVR,
@@ -141,13 +142,20 @@ def end_stop_force(x, v, k):
 
 @njit(**_JIT)
 def valve_flows(opening, p1, p2, k):
-    """Four-edge valve: (Q_PA - Q_AT, Q_PB - Q_BT) [m^3/s] for a spool opening in [-1, 1].
+    """Four-edge valve at the nominal supply pressure (see :func:`valve_flows_at`)."""
+    return valve_flows_at(opening, p1, p2, k[K_PS], k)
+
+
+@njit(**_JIT)
+def valve_flows_at(opening, p1, p2, ps, k):
+    """Four-edge valve: (Q_PA - Q_AT, Q_PB - Q_BT) [m^3/s] for a spool opening in [-1, 1]
+    and the supply pressure ``ps`` [Pa].
 
     Each edge passes its orifice flow (P->A and B->T open for ``opening > 0``, A->T and P->B
     for ``opening < 0``) plus the laminar null leakage. A closed edge's orifice term is
     exactly zero, so it is not evaluated (two square roots saved per closed edge).
     """
-    ps, pt, pcr, kf, cn = k[K_PS], k[K_PT], k[K_PCR], k[K_KFLOW], k[K_CNULL]
+    pt, pcr, kf, cn = k[K_PT], k[K_PCR], k[K_KFLOW], k[K_CNULL]
     kb = kf * k[K_M]
     q_pa = cn * (ps - p1)
     q_at = cn * (p1 - pt)
@@ -192,10 +200,20 @@ def _cylinder_rates(y, i, xv_ref, dist, k, dydt, v_coul):
     a1, a2 = k[K_A1], k[K_A2]
     # 2nd-order spool toward the held reference, clipped at full opening (stroke limit)
     wv = k[K_WV]
-    dydt[o + XV] = xvd
-    dydt[o + XVD] = wv * wv * (xv_ref - xv) - 2.0 * k[K_ZV] * wv * xvd
-    q_a, q_b = valve_flows(min(max(xv, -1.0), 1.0), p1, p2, k)
+    if dist[i, D_SPOOL_STUCK] != 0.0:          # fault: the spool sticks where it is
+        dydt[o + XV] = 0.0
+        dydt[o + XVD] = 0.0
+    else:
+        dydt[o + XV] = xvd
+        dydt[o + XVD] = wv * wv * (xv_ref - xv) - 2.0 * k[K_ZV] * wv * xvd
+    # faults: supply pressure falling at this valve, cross-piston leakage multiplied
+    ps = k[K_PS]
+    if dist[i, D_SUPPLY_DROP] != 0.0:
+        ps = ps * (1.0 - dist[i, D_SUPPLY_DROP])
+    q_a, q_b = valve_flows_at(min(max(xv, -1.0), 1.0), p1, p2, ps, k)
     q_int = k[K_CI] * (p1 - p2)
+    if dist[i, D_LEAK_SCALE] != 0.0:
+        q_int = q_int * (1.0 + dist[i, D_LEAK_SCALE])
     # a disturbance leak fades out near tank pressure; without a leak the term is exactly 0
     leak = dist[i, D_LEAK]
     if leak != 0.0:
