@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from dtaas import Params, load_scenario, simulate
+from dtaas import Params, simulate
 from dtaas.control.layout import FAULT_NONFINITE, FAULT_STALE
 from dtaas.scenario import _parse
 

@@ -40,6 +40,14 @@ def _describe_range(meta: dict) -> str:
     return ("a finite number " + " and ".join(parts)).strip() if parts else "a finite number"
 
 
+def check_texts(where: str, data: dict, keys: tuple[str, ...]) -> None:
+    """Optional free-text fields (descriptions) must be strings when present."""
+    for key in keys:
+        if not isinstance(data.get(key, ""), str):
+            raise InputError(f"{where}: {key} = {shown(data[key])} is not allowed; expected a "
+                             f"string")
+
+
 def shown(value: Any, limit: int = 60) -> str:
     """``repr`` of a user value for a one-line message, shortened if long."""
     try:

@@ -19,7 +19,7 @@ import numpy as np
 
 from .errors import InputError
 from .kinematics import inverse_kinematics
-from .params import Params, finite_number, read_toml, shown, shown_name
+from .params import Params, check_texts, finite_number, read_toml, shown, shown_name
 from .plant.layout import CYLINDERS, DISTURBANCE_CHANNELS, N_DIST
 
 _PROFILE_KEYS = {
@@ -329,10 +329,7 @@ def _parse(data: dict[str, Any], where: str, params: Params) -> Scenario:
     if not isinstance(name, str) or not name:
         raise InputError(f"{where}: name = {shown(name)} is not allowed; expected a non-empty "
                          f"string")
-    for key in ("description", "paper_figure"):
-        if not isinstance(data.get(key, ""), str):
-            raise InputError(f"{where}: {key} = {shown(data[key])} is not allowed; expected a "
-                             f"string")
+    check_texts(where, data, ("description", "paper_figure"))
     duration = _num(where, "duration", data["duration"], positive=True)
     ts = params.simulation.sample_time
     if duration < 10 * ts:

@@ -157,7 +157,7 @@ def simulate(scenario: Scenario, controller: str = "asmc", *, params: Params | N
     d = pack_design(design_params)
     y, u, meas, diag = run_prepared(inputs, KINDS[controller], np.stack([g, g]),
                                     np.stack([d, d]), params)
-    cols = lambda j: y[:, [j, N_CYL_STATE + j]]   # noqa: E731 - (N, 2) view of one state
+    cols = lambda j: y[:, j::N_CYL_STATE]   # noqa: E731 - (N, 2) view of one state
     return Result(scenario=scenario, controller=controller, gains=gains.name,
                   seed=params.simulation.seed if seed is None else seed, params=params,
                   t=inputs.t, x=cols(X), v=cols(V), p1=cols(P1), p2=cols(P2), spool=cols(XV),

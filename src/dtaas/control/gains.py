@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
-from ..params import Params, finite_number, read_toml, shown, shown_name
+from ..params import Params, check_texts, finite_number, read_toml, shown, shown_name
 from .layout import (G_ADD_DIST, G_ADD_SURFACE, G_ALPHA, G_BETA, G_CENTRE_RATE, G_DZ_WIDTH,
                      G_E_SCALE, G_EPS, G_GAMMA, G_K1, G_K2, G_K3, G_KD, G_KFF, G_KI, G_KP,
                      G_MAX_NODES, G_MERGE_DIST, G_P_MAX, G_PHI, G_SIGMA, G_TF, G_TRACK_LIMIT,
@@ -162,10 +162,7 @@ def _validate(values: Any, where: str) -> dict[str, dict[str, Any]]:
     if extra:
         raise InputError(f"{where}: unknown table [{shown_name(sorted(extra)[0])}]; allowed: "
                          f"{', '.join(SCHEMA)}")
-    for key in ("description", "method"):
-        if not isinstance(values.get(key, ""), str):
-            raise InputError(f"{where}: {key} = {shown(values[key])} is not allowed; expected a "
-                             f"string")
+    check_texts(where, values, ("description", "method"))
     return out
 
 

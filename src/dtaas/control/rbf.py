@@ -19,6 +19,10 @@ from numba import njit
 from .layout import (G_ADD_DIST, G_ADD_SURFACE, G_CENTRE_RATE, G_GAMMA, G_MAX_NODES,
                      G_MERGE_DIST, G_SIGMA, G_WIDTH, RBF_DIM, S_CENTRES, S_NODES, S_WEIGHTS)
 
+# a node farther than sqrt(2 * 40) = 8.9 widths contributes h < 4.3e-18: taken as 0, which
+# spares the exp of far nodes (the nodes spread over the input space, most are far)
+GAUSSIAN_CUTOFF = 40.0
+
 
 @njit(cache=True)
 def _dist2(st, j, z0, z1, z2):
@@ -65,7 +69,8 @@ def rbf_step(st, g, z0, z1, z2, s, dt, adapt):
     inv2b2 = 0.5 / (g[G_WIDTH] * g[G_WIDTH])
     f_hat = 0.0
     for j in range(n):
-        h = math.exp(-_dist2(st, j, z0, z1, z2) * inv2b2)
+        q = _dist2(st, j, z0, z1, z2) * inv2b2
+        h = math.exp(-q) if q < GAUSSIAN_CUTOFF else 0.0
         w = st[S_WEIGHTS + j]
         f_hat += w * h
         if adapt:

@@ -56,8 +56,8 @@ DISTURBANCE_CHANNELS = {            # name -> (index, unit, meaning)
 
 def pack(params: Params) -> np.ndarray:
     """The kernel's parameter vector, with derived quantities (areas, flow gain, mass matrix)."""
-    f, s, c, v, fr, es, pl = (params.fluid, params.supply, params.cylinder, params.valve,
-                              params.friction, params.end_stop, params.platform)
+    f, s, c, v, fr, es = (params.fluid, params.supply, params.cylinder, params.valve,
+                          params.friction, params.end_stop)
     k = np.zeros(N_PARAM)
     k[K_RHO], k[K_BETA], k[K_PCAV] = f.density, f.bulk_modulus, f.cavitation_pressure
     k[K_PAIR], k[K_BMIN] = f.air_release_scale, f.min_bulk_fraction
