@@ -82,3 +82,28 @@ def test_pressures_stay_below_relief_and_physical(documents):
         for r in results.values():
             assert r.p1.max() < 1.05 * relief and r.p2.max() < 1.05 * relief
             assert r.p1.min() > -1e5 and r.p2.min() > -1e5
+
+
+@pytest.fixture(scope="module")
+def tuned_documents():
+    tuned = load_gains("tuned")
+    docs = {}
+    for name in ("step-disturbance", "target-disturbance", "target"):
+        sc = load_scenario(name)
+        docs[name] = metrics_document(sc, run_controllers(sc, CONTROLLERS, params=PARAMS,
+                                                          gains=tuned))
+    return docs
+
+
+@pytest.mark.parametrize("cylinder", CYLINDERS)
+def test_tuned_gains_the_claims_of_paper_deviations_md(tuned_documents, cylinder):
+    """docs/paper-deviations.md reports, for the tuned set: the paper's ranking holds on the
+    disturbance scenarios, and is reversed on `target` (the PID with feed-forward wins)."""
+    for name in ("step-disturbance", "target-disturbance"):
+        doc = tuned_documents[name]
+        key = PRIMARY_KEYS[doc["controllers"]["asmc"]["primary"]]
+        pid, smc, asmc = (doc["controllers"][c][cylinder][key] for c in CONTROLLERS)
+        assert asmc < smc < pid, name
+    doc = tuned_documents["target"]
+    pid, smc, asmc = (doc["controllers"][c][cylinder]["mean_abs_error_mm"] for c in CONTROLLERS)
+    assert pid < smc < asmc
