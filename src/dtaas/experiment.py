@@ -87,8 +87,9 @@ def comparison_table(doc: dict, markdown: bool = False) -> str:
             row = [label, cyl] + [_fmt(v) for v in vals]
             if has_asmc:
                 a = doc["controllers"]["asmc"][cyl][key]
-                row += [_fmt(improvement_percent(a, doc["controllers"][c][cyl][key]), 1)
-                        for c in ctrls if c != "asmc"]
+                gains = (improvement_percent(a, doc["controllers"][c][cyl][key])
+                         for c in ctrls if c != "asmc")
+                row += ["-" if g is None else _fmt(g, 1) for g in gains]
             rows.append(row)
     if markdown:
         lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
