@@ -38,6 +38,8 @@ _DIST_SHAPES = {
     "spikes": {"amplitude", "start", "stop", "interval"},
 }
 _DIST_OPTIONAL = {"sine": {"stop", "phase"}}
+MAX_MOVE_VELOCITY = 10.0          # m/s: the controllers' reference-speed guard
+MAX_MOVE_ACCELERATION = 1.0e4     # m/s^2
 _METRICS = ("mean_abs_error", "max_abs_error", "rms_error", "iae", "settling_time")
 
 
@@ -268,8 +270,12 @@ def _parse_profile(where: str, key: str, p: Any) -> dict[str, Any]:
         _series(where, key, p)
     elif kind == "moves":
         _num(where, f"{key}.initial", p["initial"])
-        _num(where, f"{key}.max_velocity", p["max_velocity"], positive=True)
-        _num(where, f"{key}.max_acceleration", p["max_acceleration"], positive=True)
+        for limit_key, top in (("max_velocity", MAX_MOVE_VELOCITY),
+                               ("max_acceleration", MAX_MOVE_ACCELERATION)):
+            value = _num(where, f"{key}.{limit_key}", p[limit_key], positive=True)
+            if value > top:
+                raise InputError(f"{where}: {key}.{limit_key} = {value:g} is not allowed; "
+                                 f"expected a number > 0 and <= {top:g}")
         if not isinstance(p["moves"], list) or not p["moves"]:
             raise InputError(f"{where}: {key}.moves must be a non-empty list of "
                              f"{{time, position}} tables")
