@@ -1,13 +1,21 @@
-"""Shared fixtures of the physics and numerics tests."""
+"""Shared test settings and the fixtures of the physics and numerics tests."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import settings
 
 from dtaas.params import Params
 from dtaas.plant.layout import N_STATE
 from dtaas.plant.model import rk4_steps, zero_disturbance
+
+# Property tests explore a fixed, seeded sequence of examples: CI is reproducible, and a
+# failure seen once is seen again. Explore further on purpose with
+# `pytest --hypothesis-profile explore`.
+settings.register_profile("reproducible", derandomize=True, deadline=None)
+settings.register_profile("explore", derandomize=False, deadline=None)
+settings.load_profile("reproducible")
 
 
 @pytest.fixture(scope="session")

@@ -594,7 +594,7 @@ def test_non_printable_file_name(tmp_path):
 
 TALLY: dict[str, list[int]] = {}        # test -> [generated, rejected]
 BUDGET = {"params": 3000, "gains": 2600, "scenario": 3400, "stroke": 1200, "bytes": 1800}
-PROPERTY = settings(deadline=None, database=None, derandomize=True,
+PROPERTY = settings(deadline=None, database=None,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
                                            HealthCheck.function_scoped_fixture])
 
