@@ -94,3 +94,21 @@ def test_report_covers_every_scenario_beside_the_paper(tmp_path):
         assert f"## {name} " in text
         assert (out / name / "tracking.png").exists()
     assert "28.34 / 18.67 / 13.38" in text          # the paper's step numbers, front
+
+
+def test_overwrite_replaces_earlier_results_as_a_whole(tmp_path):
+    out = tmp_path / "r"
+    assert main(["run", "step-disturbance", "--out", str(out)]) == 0
+    assert (out / "disturbance.png").exists()
+    assert main(["run", "step", "--out", str(out), "--overwrite"]) == 0
+    assert not (out / "disturbance.png").exists()          # nothing stale remains
+    assert json.loads((out / "metrics.json").read_text())["scenario"] == "step"
+
+
+def test_unusable_out_fails_at_once_with_one_line(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    assert main(["compare", "step", "--out", str(blocker / "sub")]) == 2
+    captured = capsys.readouterr()
+    assert "cannot create the folder" in captured.err and captured.err.count("\n") == 1
+    assert "running" not in captured.err                     # failed before any simulation

@@ -28,3 +28,13 @@ def test_every_gain_has_a_unit():
     for section, gains in SCHEMA.items():
         for key, g in gains.items():
             assert g.unit and g.doc, f"{section}.{key}"
+
+
+def test_every_disturbance_channel_and_shape_is_in_the_scenario_docs():
+    from dtaas.plant.layout import DISTURBANCE_CHANNELS
+    from dtaas.scenario import _DIST_SHAPES
+    text = (DOCS / "scenarios.md").read_text(encoding="utf-8")
+    for name in DISTURBANCE_CHANNELS:
+        assert f"`{name}`" in text, name
+    for shape in _DIST_SHAPES:
+        assert f'"{shape}"' in text, shape

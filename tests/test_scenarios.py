@@ -59,3 +59,15 @@ def test_builtin_move_windows_start_where_the_moves_end():
             start = prof["initial"] if index == 0 else moves[index - 1]["position"]
             end = moves[index]["time"] + move_duration(moves[index]["position"] - start, 0.1, 0.2)
             assert w.start[i] == pytest.approx(end)
+
+
+def test_table_reference_velocity_is_the_slope_of_each_segment():
+    data = {"name": "tab", "duration": 4.0,
+            "reference": {c: {"kind": "table", "times": [1.0, 2.0, 3.0],
+                              "values": [0.1, 0.2, 0.15]} for c in ("front", "rear")},
+            "window": [{"name": "all", "start": 0.0, "band": 0.002}]}
+    sc = _parse(data, "test", P)
+    t = np.array([0.5, 1.0, 1.5, 1.999, 2.0, 2.5, 3.0, 3.5])
+    pos, vel = sc.references(t, P.platform.spacing)
+    assert list(vel[:, 0]) == pytest.approx([0.0, 0.1, 0.1, 0.1, -0.05, -0.05, 0.0, 0.0])
+    assert pos[0, 0] == 0.1 and pos[-1, 0] == 0.15

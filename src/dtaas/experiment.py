@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import shutil
 import tempfile
 import tomllib
@@ -95,8 +96,13 @@ def comparison_table(doc: dict, markdown: bool = False) -> str:
         lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         lines += ["| " + " | ".join(r) + " |" for r in rows]
         return "\n".join(lines)
+    return text_table(head, rows)
+
+
+def text_table(head: list[str], rows: list[list[str]]) -> str:
+    """A plain-text table with aligned columns and a rule under the header."""
     widths = [max(len(str(x)) for x in col) for col in zip(head, *rows)]
-    fmt = lambda r: "  ".join(str(x).ljust(w) for x, w in zip(r, widths))  # noqa: E731
+    fmt = lambda r: "  ".join(str(x).ljust(w) for x, w in zip(r, widths)).rstrip()  # noqa: E731
     return "\n".join([fmt(head), fmt(["-" * w for w in widths])] + [fmt(r) for r in rows])
 
 
@@ -128,33 +134,53 @@ def trajectories_table(results: dict[str, Result]) -> tuple[list[str], np.ndarra
 
 
 class OutputFolder:
-    """Stage files, then move them into ``path`` together (see the module docstring)."""
+    """Stage files, then move them into ``path`` together (see the module docstring).
+
+    The folder is checked (and created) before any work is done, so a bad ``--out`` fails at
+    once. With ``overwrite`` the earlier results are replaced as a whole: files of the
+    earlier run that the new one does not write are removed, so nothing stale remains.
+    """
 
     def __init__(self, path: str | Path, overwrite: bool = False) -> None:
         self.path = Path(path)
+        self.overwrite = overwrite
         if self.path.exists() and not self.path.is_dir():
             raise InputError(f"--out {self.path}: exists and is not a folder")
-        if self.path.exists() and not overwrite:
-            earlier = sorted(p.name for p in self.path.iterdir() if not p.name.startswith("."))
-            if earlier:
-                raise InputError(f"--out {self.path}: holds earlier results ({', '.join(earlier[:4])}"
-                                 f"{', ...' if len(earlier) > 4 else ''}); choose another folder "
-                                 f"or pass --overwrite")
-        self.overwrite = overwrite
+        if self.path.is_dir() and not overwrite and self._earlier():
+            earlier = self._earlier()
+            raise InputError(f"--out {self.path}: holds earlier results ({', '.join(earlier[:4])}"
+                             f"{', ...' if len(earlier) > 4 else ''}); choose another folder "
+                             f"or pass --overwrite")
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise InputError(f"--out {self.path}: cannot create the folder "
+                             f"({err.strerror})") from None
+        if not os.access(self.path, os.W_OK):
+            raise InputError(f"--out {self.path}: the folder is not writable")
+
+    def _earlier(self) -> list[str]:
+        return sorted(p.name for p in self.path.iterdir() if not p.name.startswith("."))
 
     def __enter__(self) -> Path:
-        self.path.mkdir(parents=True, exist_ok=True)
-        self._stage = Path(tempfile.mkdtemp(prefix=".partial-", dir=self.path))
+        try:
+            self._stage = Path(tempfile.mkdtemp(prefix=".partial-", dir=self.path))
+        except OSError as err:
+            raise InputError(f"--out {self.path}: cannot write there ({err.strerror})") from None
         return self._stage
 
     def __exit__(self, exc_type, exc, tb) -> None:
         try:
             if exc_type is None:
+                if self.overwrite:
+                    for name in self._earlier():
+                        target = self.path / name
+                        shutil.rmtree(target) if target.is_dir() else target.unlink()
                 for item in sorted(self._stage.iterdir()):
-                    target = self.path / item.name
-                    if target.is_dir() and self.overwrite:
-                        shutil.rmtree(target)
-                    item.replace(target)
+                    item.replace(self.path / item.name)
+        except OSError as err:
+            raise InputError(f"--out {self.path}: cannot write the results "
+                             f"({err.strerror})") from None
         finally:
             shutil.rmtree(self._stage, ignore_errors=True)
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .control.layout import FAULT_NAMES
+from .experiment import text_table
 from .metrics import PRIMARY_KEYS, window_metrics
 from .plant.layout import CYLINDERS
 from .simulate import Result
@@ -78,6 +79,4 @@ def outcome_table(outcomes: list[FaultOutcome]) -> str:
              f"<= {o.limit:g}",
              f"{o.peak_pressure_ratio:.3f}", "yes" if o.stroke_ok else "NO",
              ", ".join(o.faults) or "-"] for o in outcomes]
-    widths = [max(len(str(x)) for x in col) for col in zip(head, *rows)]
-    fmt = lambda r: "  ".join(str(x).ljust(w) for x, w in zip(r, widths))  # noqa: E731
-    return "\n".join([fmt(head), fmt(["-" * w for w in widths])] + [fmt(r) for r in rows])
+    return text_table(head, rows)

@@ -2,8 +2,10 @@
 
 Any plant (the built-in model, an FMU exported from Amesim or Simulink, the rig's I/O) that
 implements :class:`Plant` can be driven by :func:`run_with_plant` and the Python
-:class:`~dtaas.control.controller.Controller`. The built-in :class:`HydraulicPlant` gives
-bit for bit the same run as the compiled loop of :mod:`dtaas.simulate`.
+:class:`~dtaas.control.controller.Controller`. The built-in :class:`HydraulicPlant`, given
+the run's length in samples (``n_samples``, for its pre-drawn sensor noise; without it the
+sensors are noise-free), gives bit for bit the same run as the compiled loop of
+:mod:`dtaas.simulate`.
 """
 
 from __future__ import annotations

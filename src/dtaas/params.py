@@ -210,6 +210,10 @@ class Valve(_Group):
     transition_pressure: float = _p(1.0e5, "Pa", "laminar-turbulent regularisation "
                                     "pressure p_cr", "model.md sec. 2 (OpenModelica #12621)")
 
+    def flow_gain(self, fluid: "Fluid") -> float:
+        """Orifice gain ``Cd * port_area * sqrt(2/rho)`` [m^3/(s Pa^0.5)] at full opening."""
+        return self.discharge_coefficient * self.port_area * math.sqrt(2.0 / fluid.density)
+
     @property
     def slope_upper(self) -> float:
         """Dead-zone slope k_vs above u_vs: opening fraction per V, full opening at the limit."""

@@ -119,7 +119,16 @@ def _profile(p: dict[str, Any], t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if kind == "moves":
         return _moves(p, t)
     times, values = np.asarray(p["times"], float), np.asarray(p["values"], float)
-    return np.interp(t, times, values), np.interp(t, times[:-1], np.diff(values) / np.diff(times))
+    return np.interp(t, times, values), _segment_slopes(times, values, t)
+
+
+def _segment_slopes(times: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Velocity of a linearly interpolated table: each segment's slope, held over the
+    segment; zero before the first and after the last sample (the position is held there)."""
+    slopes = np.diff(values) / np.diff(times)
+    j = np.searchsorted(times, t, side="right") - 1
+    inside = (j >= 0) & (j < len(slopes))
+    return np.where(inside, slopes[np.clip(j, 0, len(slopes) - 1)], 0.0)
 
 
 def move_duration(distance: float, v_max: float, a_max: float) -> float:

@@ -8,6 +8,7 @@ over ``substeps`` RK4 steps of the truth model.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -153,7 +154,8 @@ def simulate(scenario: Scenario, controller: str = "asmc", *, params: Params | N
     design_params = design_params or params
     gains = load_gains(gains) if isinstance(gains, str) else gains
     inputs = prepare(scenario, params, seed)
-    g = gains.vector(controller, design_params)
+    # the controllers' beliefs, sampled at the loop's rate (watchdog times -> samples)
+    g = gains.vector(controller, dataclasses.replace(design_params, simulation=params.simulation))
     d = pack_design(design_params)
     y, u, meas, diag = run_prepared(inputs, KINDS[controller], np.stack([g, g]),
                                     np.stack([d, d]), params)

@@ -35,6 +35,7 @@ import argparse
 import copy
 import functools
 import datetime
+import json
 import math
 import sys
 import time
@@ -784,8 +785,8 @@ def gain_file_text(values: dict[str, dict[str, Any]], header: list[str],
     """A complete gain file: every section and key of the schema, unit comments."""
     tuned = tuned or {}
     lines = [f"# {h}" if h else "#" for h in header]
-    lines += [f"description = {description!r}".replace("'", '"'),
-              f"method = {method!r}".replace("'", '"'), ""]
+    # a JSON string is a valid TOML basic string, whatever quotes the text holds
+    lines += [f"description = {json.dumps(description)}", f"method = {json.dumps(method)}", ""]
     for section, schema in SCHEMA.items():
         lines.append(f"[{section}]")
         for key, spec in schema.items():

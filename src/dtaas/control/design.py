@@ -26,7 +26,7 @@ def pack_design(params: Params) -> np.ndarray:
     d[DM_A1], d[DM_A2] = c.area_cap, c.area_rod
     d[DM_N], d[DM_M] = c.area_rod / c.area_cap, v.gradient_ratio
     d[DM_PS], d[DM_PT] = s.supply_pressure, s.tank_pressure
-    d[DM_KFLOW] = v.discharge_coefficient * v.port_area * math.sqrt(2.0 / f.density)
+    d[DM_KFLOW] = v.flow_gain(f)
     d[DM_KVR], d[DM_KVS] = v.slope_lower, v.slope_upper
     d[DM_UVR], d[DM_UVS], d[DM_ULIM] = v.deadzone_lower, v.deadzone_upper, v.command_limit
     d[DM_CI], d[DM_L], d[DM_G_FLOOR] = c.internal_leakage, c.stroke, G_FLOOR

@@ -68,7 +68,7 @@ def pack(params: Params) -> np.ndarray:
     k[K_V01], k[K_V02] = c.dead_volume_cap, c.dead_volume_rod
     k[K_CI], k[K_CE], k[K_MP] = c.internal_leakage, c.external_leakage, c.piston_mass
     # Q = Cd w xv sqrt(2/rho) dp/(dp^2+pcr^2)^(1/4): K_KFLOW is Cd * port_area * sqrt(2/rho).
-    k[K_KFLOW] = v.discharge_coefficient * v.port_area * math.sqrt(2.0 / f.density)
+    k[K_KFLOW] = v.flow_gain(f)
     k[K_M], k[K_ULIM] = v.gradient_ratio, v.command_limit
     k[K_UVR], k[K_UVS] = v.deadzone_lower, v.deadzone_upper
     k[K_KVR], k[K_KVS] = v.slope_lower, v.slope_upper

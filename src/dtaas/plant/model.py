@@ -37,6 +37,7 @@ _EXP_NEGLIGIBLE = 38.0
 _TANH_ONE = 22.0              # glibc's tanh returns exactly +-1.0 for |x| >= 22
 _STRIBECK_NEGLIGIBLE = 60.0   # r^2 beyond which exp(-r^2) r < 7e-26
 
+_STUCK_VELOCITY_DECAY = 1.0e3   # 1/s: a stuck spool's velocity state decays in about 1 ms
 _JIT = dict(cache=True, error_model="numpy")
 _INLINE = dict(_JIT, inline="always")
 
@@ -202,7 +203,7 @@ def _cylinder_rates(y, i, xv_ref, dist, k, dydt, v_coul):
     wv = k[K_WV]
     if dist[i, D_SPOOL_STUCK] != 0.0:          # fault: the spool sticks where it is
         dydt[o + XV] = 0.0
-        dydt[o + XVD] = 0.0
+        dydt[o + XVD] = -xvd * _STUCK_VELOCITY_DECAY   # and its velocity state dies out
     else:
         dydt[o + XV] = xvd
         dydt[o + XVD] = wv * wv * (xv_ref - xv) - 2.0 * k[K_ZV] * wv * xvd
