@@ -123,6 +123,59 @@ def faults(controllers, params_file, gains: str) -> int:
 
 
 @cli.command()
+@click.argument("scenario")
+@click.option("--runs", type=click.IntRange(1, 100_000), default=50, show_default=True,
+              help="Number of perturbed plants.")
+@click.option("--seed", type=click.IntRange(0, 2 ** 63 - 1), default=0, show_default=True,
+              help="Seed of the plant draws and the sensor noise.")
+@click.option("--workers", type=click.IntRange(1, 256), default=None,
+              help="Worker processes [default: every core].")
+@click.option("--substeps", type=click.IntRange(1, 10_000), default=20, show_default=True,
+              help="RK4 steps per sample: stiff drawn plants need more than the default 5 "
+                   "(docs/robustness.md).")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Output folder [default: results/robustness-SCENARIO].")
+@common_options
+def robustness(scenario: str, runs: int, seed: int, workers, substeps: int, out: Path | None,
+               params_file, gains: str, overwrite: bool) -> None:
+    """Monte Carlo study: PID, SMC and ASMC on the same perturbed plants (model.md ranges)."""
+    import json
+
+    from .experiment import text_table
+    from .plotting import robustness_figure, save
+    from .robustness import robustness_study, runs_table
+    base = load_params(params_file).replace(simulation={"substeps": substeps})
+    gain_set = load_gains(gains)
+    sc = load_scenario(scenario, base)
+    out = out or Path("results") / f"robustness-{Path(scenario).stem}"
+    folder = OutputFolder(out, overwrite)
+    click.echo(f"{runs} plants x {len(CONTROLLERS)} controllers on {sc.name}", err=True)
+    study = robustness_study(sc, runs=runs, seed=seed, gains=gain_set, base=base,
+                             workers=workers, progress=lambda d, n: click.echo(
+                                 f"\r{d}/{n} runs", nl=d == n, err=True))
+    fmt = lambda v: "-" if v is None else f"{v:.4g}"  # noqa: E731
+    rows = [[c, cyl, fmt(m["median"]), fmt(m["p90"]), fmt(m["max"]), str(m["without_value"]),
+             f"{100 * m['best_share']:.0f} %"]
+            for c, per in study["summary"].items() for cyl, m in per.items()]
+    with folder as stage:
+        cols, data = runs_table(study)
+        (stage / "runs.csv").write_text("\n".join(",".join(map(str, r)) for r in [cols] + data)
+                                        + "\n", encoding="utf-8")
+        summary = {k: study[k] for k in ("scenario", "metric", "runs", "seed", "gains",
+                                         "summary", "errors")}
+        (stage / "summary.json").write_text(json.dumps(summary, indent=2) + "\n",
+                                            encoding="utf-8")
+        save(robustness_figure(study), stage / "robustness.png")
+    click.echo(f"\n{sc.name}: {study['metric']} over {runs} perturbed plants (seed {seed}), "
+               f"gains '{gain_set.name}', {substeps} substeps\n")
+    click.echo(text_table(["controller", "cylinder", "median", "p90", "max", "no value",
+                           "best on the same plant"], rows))
+    if study["errors"]:
+        click.echo(f"\n{len(study['errors'])} runs failed; first: {study['errors'][0]}")
+    click.echo(f"\nwrote runs.csv, summary.json, robustness.png to {out}")
+
+
+@cli.command()
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path),
               default=Path("results/report"), show_default=True)
 @common_options

@@ -67,6 +67,26 @@ def disturbance_figure(result) -> Figure:
     return fig
 
 
+def robustness_figure(study: dict) -> Figure:
+    """Distribution of the paper metric over the perturbed plants, per controller and rod."""
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.5), constrained_layout=True)
+    for ax, cyl in zip(axes, CYLINDERS):
+        names = list(study["values"])
+        data = [[v for v in study["values"][c][cyl] if v is not None] for c in names]
+        box = ax.boxplot(data, patch_artist=True)
+        ax.set_xticks(range(1, len(names) + 1), [LABELS.get(c, c) for c in names])
+        for patch, name in zip(box["boxes"], names):
+            patch.set_facecolor(COLOURS.get(name, "0.8"))
+            patch.set_alpha(0.6)
+        ax.set_yscale("log")
+        ax.set_title(f"{cyl} cylinder")
+        ax.set_ylabel(study["metric"])
+        ax.grid(True, alpha=0.3, which="both")
+    fig.suptitle(f"{study['scenario']}: {study['runs']} perturbed plants (seed {study['seed']}), "
+                 f"gains: {study['gains']}")
+    return fig
+
+
 def save(fig: Figure, path) -> None:
     """Write a figure as PNG and release it."""
     fig.savefig(path, dpi=110)
