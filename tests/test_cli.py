@@ -112,3 +112,10 @@ def test_unusable_out_fails_at_once_with_one_line(tmp_path, capsys):
     captured = capsys.readouterr()
     assert "cannot create the folder" in captured.err and captured.err.count("\n") == 1
     assert "running" not in captured.err                     # failed before any simulation
+
+
+def test_report_does_not_rank_step_large(tmp_path):
+    out = tmp_path / "rep"
+    assert main(["report", "--out", str(out)]) == 0
+    section = (out / "report.md").read_text().split("## step-large ")[1].split("## ")[0]
+    assert "not ranked" in section and "ranking ASMC" not in section

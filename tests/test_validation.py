@@ -869,7 +869,8 @@ def test_property_gain_files(fuzz_dir, data):
 
 # --- scenarios ------------------------------------------------------------------------------
 
-OPTIONAL_KEYS = {"description", "paper_figure", "disturbance", "frame", "phase", "primary"}
+OPTIONAL_KEYS = {"description", "paper_figure", "disturbance", "frame", "phase", "primary",
+                 "ranked", "limit"}
 ENUM_KEYS = {"kind", "frame", "channel", "cylinder", "shape", "primary"}
 
 

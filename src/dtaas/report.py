@@ -55,11 +55,13 @@ def write_report(out: Path, *, params: Params, gains: GainSet, overwrite: bool =
             written = write_scenario_files(stage / sc.name, sc, results, doc)
             window = sc.paper_window()
             key = PRIMARY_KEYS[window.primary]
-            holds = ", ".join(f"{cyl}: {'holds' if ranking_holds(doc, cyl) else 'does not hold'}"
-                              for cyl in CYLINDERS)
+            holds = ("ranking ASMC < SMC < PID " + ", ".join(
+                f"{cyl}: {'holds' if ranking_holds(doc, cyl) else 'does not hold'}"
+                for cyl in CYLINDERS) if sc.ranked else "not ranked (the scenario checks "
+                "saturation and anti-windup)")
             lines += [f"## {sc.name} ({sc.paper_figure})", "", sc.description, "",
                       f"Window `{window.name}` from {min(window.start):g} s to {window.stop:g} s;"
-                      f" paper's metric `{key}`; ranking ASMC < SMC < PID {holds}.", "",
+                      f" paper's metric `{key}`; {holds}.", "",
                       comparison_table(doc, markdown=True), ""]
             rows = _paper_rows(sc.name, doc, paper)
             if rows:

@@ -68,6 +68,7 @@ class Scenario:
     disturbances: tuple[dict[str, Any], ...]
     windows: tuple[Window, ...]
     source: str
+    ranked: bool = True        # false: the paper metric is reported, not used to rank
 
     def sample_times(self, sample_time: float) -> np.ndarray:
         """Controller sample instants ``k Ts`` [s], from an integer counter."""
@@ -339,7 +340,7 @@ def _per_cylinder(where: str, key: str, value: Any, **kw) -> tuple[float, float]
 
 def _parse(data: dict[str, Any], where: str, params: Params) -> Scenario:
     _keys(where, "scenario", data, {"name", "duration", "reference", "window"},
-          {"description", "paper_figure", "disturbance"})
+          {"description", "paper_figure", "disturbance", "ranked"})
     name = data["name"]
     if not isinstance(name, str) or not name:
         raise InputError(f"{where}: name = {shown(name)} is not allowed; expected a non-empty "
@@ -425,10 +426,14 @@ def _parse(data: dict[str, Any], where: str, params: Params) -> Scenario:
             raise InputError(f"{where}: window[{j}].name = {wname!r} is not allowed; window "
                              f"names must be unique")
 
+    ranked = data.get("ranked", True)
+    if not isinstance(ranked, bool):
+        raise InputError(f"{where}: ranked = {shown(ranked)} is not allowed; expected true or "
+                         f"false")
     sc = Scenario(name=name, description=str(data.get("description", "")),
                   paper_figure=str(data.get("paper_figure", "")), duration=duration,
                   frame=frame, profiles=profiles, disturbances=tuple(disturbances),
-                  windows=tuple(windows), source=where)
+                  windows=tuple(windows), source=where, ranked=ranked)
     _check_stroke(sc, where, params)
     return sc
 
