@@ -22,20 +22,26 @@ def _progress(message: str) -> None:
     click.echo(message, err=True)
 
 
-_common = [
+_plant_and_gains = [
     click.option("--params", "params_file", type=click.Path(dir_okay=False, path_type=Path),
                  default=None, help="TOML file overriding plant parameters (docs/parameters.md)."),
     click.option("--gains", default="paper", show_default=True,
                  help="Gain set: 'paper', 'tuned' or a gain TOML file."),
-    click.option("--overwrite", is_flag=True,
-                 help="Replace results already in the --out folder."),
 ]
+_overwrite = click.option("--overwrite", is_flag=True,
+                          help="Replace results already in the --out folder.")
+
+
+def plant_options(f):
+    """--params and --gains."""
+    for option in reversed(_plant_and_gains):
+        f = option(f)
+    return f
 
 
 def common_options(f):
-    for option in reversed(_common):
-        f = option(f)
-    return f
+    """--params, --gains and --overwrite (commands that write an --out folder)."""
+    return plant_options(_overwrite(f))
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -100,10 +106,7 @@ def run(scenario: str, controller: str, out: Path | None, params_file, gains: st
 @cli.command()
 @click.option("--controller", "controllers", type=click.Choice(CONTROLLERS), multiple=True,
               help="Controller(s) to run [default: all three].")
-@click.option("--params", "params_file", type=click.Path(dir_okay=False, path_type=Path),
-              default=None, help="TOML file overriding plant parameters.")
-@click.option("--gains", default="paper", show_default=True,
-              help="Gain set: 'paper', 'tuned' or a gain TOML file.")
+@plant_options
 def faults(controllers, params_file, gains: str) -> int:
     """Run the built-in fault scenarios and print the table of outcomes.
 
