@@ -37,7 +37,7 @@ from dtaas.control.gains import load_gains
 from dtaas.control.kernel import controller_step
 from dtaas.control.layout import KINDS, N_STATE as N_CSTATE
 from dtaas.plant.layout import N_STATE
-from dtaas.plant.model import rk4_steps
+from dtaas.plant.integrate import rk4_steps
 from dtaas.reference import solve_ivp_loop
 from dtaas.simulate import prepare, run_prepared
 

@@ -8,7 +8,8 @@ from hypothesis import settings
 
 from dtaas.params import Params
 from dtaas.plant.layout import N_STATE
-from dtaas.plant.model import rk4_steps, zero_disturbance
+from dtaas.plant.integrate import rk4_steps
+from dtaas.plant.model import zero_disturbance
 
 # Property tests explore a fixed, seeded sequence of examples: CI is reproducible, and a
 # failure seen once is seen again. Explore further on purpose with

@@ -1,6 +1,7 @@
 """The dtaas command on built-in scenarios (kept quick)."""
 
 import csv
+import importlib
 import json
 
 import pytest
@@ -119,3 +120,16 @@ def test_report_does_not_rank_step_large(tmp_path):
     assert main(["report", "--out", str(out)]) == 0
     section = (out / "report.md").read_text().split("## step-large ")[1].split("## ")[0]
     assert "not ranked" in section and "ranking ASMC" not in section
+
+
+def test_failed_integration_is_one_line_exit_code_1_and_writes_nothing(tmp_path, capsys,
+                                                                       monkeypatch):
+    """A plant whose integration fails mid-run (here the loop reports a failure in sample 5)
+    gives one line naming the time, exit code 1, and no file in the output folder."""
+    loop_module = importlib.import_module("dtaas.simulate")   # the package exports simulate()
+    monkeypatch.setattr(loop_module, "closed_loop", lambda *args: 5)
+    out = tmp_path / "failed"
+    assert main(["run", "step", "--controller", "pid", "--out", str(out)]) == 1
+    errors = [line for line in capsys.readouterr().err.splitlines() if "error" in line]
+    assert len(errors) == 1 and "could not be integrated past t = 0.0050 s" in errors[0]
+    assert list(out.iterdir()) == []

@@ -1,73 +1,165 @@
-"""Numerical health of the plant integration: RK4 substeps against SciPy Radau, convergence
-order, the finite-difference Jacobian helper, and bit-for-bit determinism."""
+"""Numerical health of the plant integration: both integrators against SciPy Radau, on the
+nominal and on a stiff plant, RK4's convergence order and dopri5's tolerance proportionality,
+integration failure, the finite-difference Jacobian helper, and bit-for-bit determinism."""
 
 from __future__ import annotations
+
+import dataclasses
+import functools
 
 import numpy as np
 import pytest
 
 import dtaas
+from dtaas.control.design import pack_design
+from dtaas.control.gains import load_gains
+from dtaas.control.layout import KINDS
 from dtaas.params import Params
 from dtaas.plant.analysis import finite_difference_jacobian
 from dtaas.plant.equilibrium import equilibrium_state
 from dtaas.plant.layout import (K_L, K_PRELIEF, K_RELIEF_W, K_VST, K_WV, K_ZV, N_CYL_STATE,
                                 N_STATE, P1, P2, V, X, XV, XVD, pack)
-from dtaas.plant.model import rk4_steps, zero_disturbance
+from dtaas.errors import SimulationError
+from dtaas.plant.integrate import N_WORK, absolute_tolerances, dopri5_sample, rk4_steps
+from dtaas.plant.model import zero_disturbance
 from dtaas.reference import solve_ivp_loop
+from dtaas.simulate import prepare, run_prepared
 
-# --- 5. RK4 substeps against Radau -----------------------------------------------------------
+# --- 5. the integrators against Radau ---------------------------------------------------------
 
 RADAU_CASES = [("step", "asmc"), ("step-large", "asmc"), ("sine", "asmc"), ("target", "asmc"),
                ("step", "pid")]
+INTEGRATORS = ("dopri5", "rk4")
+QUIET = {"noise": False, "quantisation": False}
+# the stiff corner of the Monte Carlo ranges of model.md sec. 4, all at once
+STIFF = {"fluid": {"bulk_modulus": 1.7e9},
+         "cylinder": {"dead_volume_cap": 1.0e-4, "dead_volume_rod": 1.0e-4},
+         "platform": {"mass": 1500.0}, "valve": {"spool_frequency": 60.0},
+         "supply": {"supply_pressure": 21.0e6, "relief_pressure": 23.0e6}}
 
 
-@pytest.mark.parametrize("scenario,controller", RADAU_CASES)
-def test_rk4_substeps_match_radau(clean_params, scenario, controller):
-    """Closed loop, first 1.5 s (the steps happen at 1 s), noise and quantisation off: the
-    default RK4 substeps stay within 1e-7 m of ``solve_ivp`` Radau at rtol 1e-9 (model.md
-    sec. 2 expects about 1e-9 m), and within 1e-5 ps of its pressures (a fortieth of the
-    pressure sensor's 6 kPa resolution). Same controller, sensors and held commands in both."""
-    params = clean_params
-    sc = dtaas.load_scenario(scenario)
-    ref = solve_ivp_loop(sc, controller, params=params, duration=1.5)
-    res = dtaas.simulate(sc, controller, params=params)
-    n = len(ref["t"])
-    assert n == 1500
+def _stiff_params() -> Params:
+    p = Params()
+    return p.replace(sensors=QUIET, valve={**STIFF["valve"], "port_area": 2 * p.valve.port_area},
+                     **{g: v for g, v in STIFF.items() if g != "valve"})
+
+
+@functools.lru_cache(maxsize=None)
+def _radau(scenario: str, controller: str, duration: float, stiff: bool = False) -> dict:
+    params = _stiff_params() if stiff else Params().replace(sensors=QUIET)
+    return solve_ivp_loop(dtaas.load_scenario(scenario), controller, params=params,
+                          duration=duration)
+
+
+def _max_errors(res, ref) -> tuple[float, float]:
+    """Largest position [m] and pressure [Pa] differences over the reference's samples."""
+    n, ry = len(ref["t"]), ref["y"]
     np.testing.assert_array_equal(res.t[:n], ref["t"])
-    ry = ref["y"]
-    assert np.abs(res.x[:n] - ry[:, [X, N_CYL_STATE + X]]).max() <= 1e-7
+    dx = np.abs(res.x[:n] - ry[:, [X, N_CYL_STATE + X]]).max()
     dp = max(np.abs(res.p1[:n] - ry[:, [P1, N_CYL_STATE + P1]]).max(),
              np.abs(res.p2[:n] - ry[:, [P2, N_CYL_STATE + P2]]).max())
+    return float(dx), float(dp)
+
+
+@pytest.mark.parametrize("integrator", INTEGRATORS)
+@pytest.mark.parametrize("scenario,controller", RADAU_CASES)
+def test_integrators_match_radau(clean_params, scenario, controller, integrator):
+    """Closed loop, first 1.5 s (the steps happen at 1 s), noise and quantisation off: both
+    integrators at their defaults (dopri5 rtol 1e-7; RK4 5 substeps) stay within 1e-7 m of
+    ``solve_ivp`` Radau at rtol 1e-9 (model.md sec. 2 expects about 1e-9 m), and within 1e-5
+    ps of its pressures (a fortieth of the pressure sensor's 6 kPa resolution). Same
+    controller, sensors and held commands in both."""
+    params = clean_params.replace(simulation={"integrator": integrator})
+    ref = _radau(scenario, controller, 1.5)
+    res = dtaas.simulate(dtaas.load_scenario(scenario), controller, params=params)
+    assert len(ref["t"]) == 1500
+    dx, dp = _max_errors(res, ref)
+    assert dx <= 1e-7
     assert dp <= 1e-5 * params.supply.supply_pressure
-    assert np.abs(res.x[:n] - res.x[0]).max() > 1e-3      # the rods did move in the window
+    assert np.abs(res.x[:1500] - res.x[0]).max() > 1e-3      # the rods did move in the window
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("integrator", INTEGRATORS)
 @pytest.mark.parametrize("scenario,duration", [("step-disturbance", 10.5),
                                                ("target-disturbance", 15.6)])
-def test_rk4_substeps_match_radau_through_disturbances(clean_params, scenario, duration):
+def test_integrators_match_radau_through_disturbances(clean_params, scenario, duration,
+                                                      integrator):
     """As above, through the disturbance windows (valve null shift at 8-10 s; cap-side leak at
     14-15.5 s), 10-16 s of closed loop."""
-    sc = dtaas.load_scenario(scenario)
-    ref = solve_ivp_loop(sc, "asmc", params=clean_params, duration=duration)
-    res = dtaas.simulate(sc, "asmc", params=clean_params)
-    n = len(ref["t"])
-    ry = ref["y"]
-    assert np.abs(res.x[:n] - ry[:, [X, N_CYL_STATE + X]]).max() <= 1e-7
-    dp = max(np.abs(res.p1[:n] - ry[:, [P1, N_CYL_STATE + P1]]).max(),
-             np.abs(res.p2[:n] - ry[:, [P2, N_CYL_STATE + P2]]).max())
+    params = clean_params.replace(simulation={"integrator": integrator})
+    res = dtaas.simulate(dtaas.load_scenario(scenario), "asmc", params=params)
+    dx, dp = _max_errors(res, _radau(scenario, "asmc", duration))
+    assert dx <= 1e-7
     assert dp <= 1e-5 * clean_params.supply.supply_pressure
+
+
+def test_dopri5_adapts_to_a_stiff_plant():
+    """At the stiff corner of the Monte Carlo ranges (1.7 GPa oil, 0.1 L dead volumes, 1500 kg,
+    60 Hz spool, double rated flow, 21 MPa) the default dopri5 stays within 1e-7 m of Radau
+    on the first 1.5 s of ``step`` by taking more steps than on the nominal plant; there the
+    fixed 5 RK4 substeps fall outside that bound (4e-7 m)."""
+    sc = dtaas.load_scenario("step")
+    ref = _radau("step", "asmc", 1.5, stiff=True)
+    stiff = _stiff_params()
+    adaptive = dtaas.simulate(sc, "asmc", params=stiff)
+    fixed = dtaas.simulate(sc, "asmc", params=stiff.replace(simulation={"integrator": "rk4"}))
+    nominal = dtaas.simulate(sc, "asmc", params=Params().replace(sensors=QUIET))
+    assert _max_errors(adaptive, ref)[0] <= 1e-7
+    assert _max_errors(fixed, ref)[0] > 2e-7
+    per_sample = lambda r: r.integration.evaluations / len(r.t)   # noqa: E731
+    assert per_sample(adaptive) > 1.2 * per_sample(nominal)
+    assert per_sample(nominal) < 10.0        # about one 7-stage step per sample when quiet
+
+
+def test_dopri5_tolerance_proportionality(open_loop_window):
+    """Open loop over one 40 ms interval (a sample far longer than the steps, so the step-size
+    control alone decides): the error against a fine RK4 reference stays below ``rtol`` and
+    falls more than 100 times from rtol 1e-5 to 1e-8, with ever more steps."""
+    y0, u, dist, k, ref, scale = open_loop_window
+    work = np.empty((N_WORK, N_STATE))
+    errors, steps = [], []
+    for rtol in (1e-5, 1e-6, 1e-7, 1e-8):
+        y, step, stats = y0.copy(), np.array([0.04]), np.zeros(3, dtype=np.int64)
+        assert dopri5_sample(y, u, dist, k, 0.04, rtol, absolute_tolerances(), step, work,
+                             stats)
+        errors.append(float(np.max(np.abs(y - ref) / scale)))
+        steps.append(int(stats[1]))
+        assert errors[-1] <= rtol
+    assert errors[-1] < errors[0] / 100.0
+    assert steps == sorted(steps) and steps[-1] > 2 * steps[0]
+
+
+def test_integration_failure_is_a_clear_error():
+    """A plant state that turns non-finite stops the run with a SimulationError naming the
+    time, instead of NaN states and commands; both integrators."""
+    params = Params()
+    sc = dataclasses.replace(dtaas.load_scenario("step"), duration=0.05)
+    inputs = prepare(sc, params)
+    y0 = inputs.y0.copy()
+    y0[P1] = np.nan
+    bad = dataclasses.replace(inputs, y0=y0)
+    g = load_gains("paper").vector("asmc", params)
+    d = pack_design(params)
+    for integrator in INTEGRATORS:
+        p = params.replace(simulation={"integrator": integrator})
+        with pytest.raises(SimulationError, match=r"past t = 0\.0000 s \(" + integrator):
+            run_prepared(bad, KINDS["asmc"], np.stack([g, g]), np.stack([d, d]), p)
 
 
 # --- 6. convergence order ---------------------------------------------------------------------
 
-def test_rk4_convergence_order():
+WINDOW_S = 0.04
+
+
+@pytest.fixture(scope="module")
+def open_loop_window():
     """Open loop, held commands (front extending, rear retracting), started off equilibrium
-    with the spools moving, over 40 ms: the final-state error against a 1/4096 step reference
-    falls as h^4. Fitted slope of log(error) against log(h) over h = T/32 .. T/256 must be
-    4 +/- 0.2. The window is free of switches: the spool openings keep their sign and stay
-    below full, the rods keep their direction (friction's tanh saturated) and stay off the end
-    stops, pressures stay far from the relief setting and the cavitation floor."""
+    with the spools moving, over 40 ms: ``(y0, u, dist, k, reference, scale)`` with the final
+    state of 4096 RK4 steps as the reference and per-state error scales. The window is free
+    of switches: the spool openings keep their sign and stay below full, the rods keep their
+    direction (friction's tanh saturated) and stay off the end stops, pressures stay far from
+    the relief setting and the cavitation floor (checked along the reference trajectory)."""
     params = Params()
     k = pack(params)
     v = params.valve
@@ -78,18 +170,11 @@ def test_rk4_convergence_order():
     rk4_steps(y0, u, dist, k, 1e-4, 3000, work)             # 0.3 s: both rods under way
     y0[XV], y0[XVD] = 0.25, 20.0                            # spools off their references
     y0[N_CYL_STATE + XV], y0[N_CYL_STATE + XVD] = -0.2, -15.0
-    duration = 0.04
-
-    def run(n, record=False):
-        y = y0.copy()
-        path = []
-        for _ in range(n // 64 if record else 1):
-            rk4_steps(y, u, dist, k, duration / n, 64 if record else n, work)
-            path.append(y.copy())
-        return y, np.array(path)
-
-    ref, path = run(4096, record=True)
-    # the switch-free regime, checked along the reference trajectory
+    y, path = y0.copy(), []
+    for _ in range(4096 // 64):
+        rk4_steps(y, u, dist, k, WINDOW_S / 4096, 64, work)
+        path.append(y.copy())
+    path = np.array(path)
     for i, sign in ((0, 1.0), (1, -1.0)):
         o = i * N_CYL_STATE
         assert np.all(sign * path[:, o + XV] > 0.05) and np.all(np.abs(path[:, o + XV]) < 1.0)
@@ -98,10 +183,24 @@ def test_rk4_convergence_order():
         p = path[:, [o + P1, o + P2]]
         assert np.all(p > 1.0e6) and np.all(p < k[K_PRELIEF] - 20.0 * k[K_RELIEF_W])
     scale = np.array([1.0, 1.0, 1e7, 1e7, 1.0, 1e2] * 2)
+    return y0, u, dist, k, y, scale
+
+
+def test_rk4_convergence_order(open_loop_window):
+    """Over the open-loop window the final-state error against the 1/4096 step reference falls
+    as h^4: the fitted slope of log(error) against log(h) over h = T/32 .. T/256 is 4 +/- 0.2."""
+    y0, u, dist, k, ref, scale = open_loop_window
+    work = np.empty((5, N_STATE))
+
+    def run(n):
+        y = y0.copy()
+        rk4_steps(y, u, dist, k, WINDOW_S / n, n, work)
+        return y
+
     steps = np.array([32, 64, 128, 256])
-    errors = np.array([np.max(np.abs(run(n)[0] - ref) / scale) for n in steps])
+    errors = np.array([np.max(np.abs(run(n) - ref) / scale) for n in steps])
     assert np.all(errors > 1e3 * np.finfo(float).eps)       # above round-off
-    slope = np.polyfit(np.log(duration / steps), np.log(errors), 1)[0]
+    slope = np.polyfit(np.log(WINDOW_S / steps), np.log(errors), 1)[0]
     assert slope == pytest.approx(4.0, abs=0.2)
 
 

@@ -111,12 +111,14 @@ def _scenario(case: dict):
 
 
 def run_cases(cases: list[dict]) -> dict[str, np.ndarray]:
-    """Simulate each case ``{scenario, duration, controller}``; arrays keyed ``i/field``."""
+    """Simulate each case ``{scenario, duration, controller[, integrator]}``; arrays keyed
+    ``i/field``."""
     from numba.core.registry import CPUDispatcher
     from dtaas.simulate import closed_loop
     out = {"compiled": np.array(isinstance(closed_loop, CPUDispatcher))}
     for i, case in enumerate(cases):
-        r = dtaas.simulate(_scenario(case), case["controller"], params=Params())
+        params = Params().replace(simulation={"integrator": case.get("integrator", "dopri5")})
+        r = dtaas.simulate(_scenario(case), case["controller"], params=params)
         for f in FIELDS:
             out[f"{i}/{f}"] = getattr(r, f)
     return out
@@ -170,10 +172,12 @@ def test_compiled_matches_uncompiled_on_builtin_scenarios(tmp_path):
                     reason="needs the compiled loop in this process")
 def test_compiled_matches_uncompiled_under_every_disturbance(tmp_path):
     """Every disturbance and sensor-fault channel (force, command and spool offsets, leak,
-    sensor offset, noise burst, dropout, stuck sensor), each switching on and off."""
+    sensor offset, noise burst, dropout, stuck sensor), each switching on and off; with both
+    plant integrators (the adaptive default and fixed-step RK4)."""
     path = tmp_path / "parity-disturbances.toml"
     path.write_text(DISTURBANCE_TOML)
-    cases = [{"scenario": str(path), "duration": None, "controller": c} for c in CONTROLLERS]
+    cases = [{"scenario": str(path), "duration": None, "controller": c, "integrator": m}
+             for c in CONTROLLERS for m in ("dopri5", "rk4")]
     runs = _assert_parity(cases, tmp_path)
     for i in range(len(cases)):     # the dropout reached the controllers' fault path
         assert np.isnan(runs[f"{i}/x_meas"]).any() and runs[f"{i}/fault"].max() == 1.0

@@ -25,8 +25,9 @@ from dtaas.plant.analysis import (chamber_inflows, finite_difference_jacobian, f
 from dtaas.plant.equilibrium import equilibrium_state
 from dtaas.plant.layout import (D_FORCE, D_LEAK, K_A1, K_A2, K_BETA, K_KFLOW, K_L, K_PCR, K_V01,
                                 K_V02, N_CYL_STATE, N_STATE, P1, P2, V, X, XV, XVD, pack)
+from dtaas.plant.integrate import rk4_steps
 from dtaas.plant.model import (bulk_modulus, dead_zone, end_stop_force, friction_force,
-                               orifice_flow, rhs, rk4_steps, valve_flows, zero_disturbance)
+                               orifice_flow, rhs, valve_flows, zero_disturbance)
 
 L_PER_MIN = 1.0 / 60000.0   # m^3/s
 CHAMBERS = [(i, j) for i in range(2) for j in (P1, P2)]

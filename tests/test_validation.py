@@ -244,6 +244,10 @@ PARAM_CASES = [
     ("sample time too long", {"simulation": {"sample_time": 0.5}}, ["sample_time = 0.5",
                                                                    "<= 0.1"]),
     ("zero substeps", {"simulation": {"substeps": 0}}, ["substeps = 0", ">= 1"]),
+    ("unknown integrator", {"simulation": {"integrator": "euler"}},
+     ["integrator = 'euler'", '"dopri5", "rk4"']),
+    ("number integrator", {"simulation": {"integrator": 4}}, ["integrator = 4", "one of"]),
+    ("zero rtol", {"simulation": {"rtol": 0.0}}, ["rtol = 0", ">= 1e-13"]),
     ("non-integer substeps", {"simulation": {"substeps": 2.5}}, ["substeps = 2.5", "integer"]),
     ("string substeps", {"simulation": {"substeps": "10"}}, ["substeps = '10'"]),
     ("negative seed", {"simulation": {"seed": -1}}, ["seed = -1"]),
@@ -668,6 +672,8 @@ def _param_value_ok(v: Any, meta: dict) -> bool:
     """Oracle for one value, from the field's documented kind and range."""
     if meta["kind"] is bool:
         return isinstance(v, bool)
+    if meta["kind"] is str:
+        return isinstance(v, str) and v in meta["choices"]
     if not _is_number(v):
         return False
     if meta["kind"] is int and isinstance(v, float) and not (math.isfinite(v) and v == int(v)):
@@ -714,7 +720,9 @@ def _mutate_params(draw, data: dict) -> None:
     elif op == "in_range":
         t, k = draw(st.sampled_from(leaves))
         meta = META.get(t, {}).get(k)
-        if meta is not None and meta["kind"] is not bool:
+        if meta is not None and meta["kind"] is str:
+            data[t][k] = draw(st.sampled_from(meta["choices"]))
+        elif meta is not None and meta["kind"] is not bool:
             data[t][k] = draw(_number_in(meta["lo"], meta["hi"]))
         else:
             data[t][k] = draw(st.booleans())

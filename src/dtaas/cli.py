@@ -11,10 +11,10 @@ from pathlib import Path
 import click
 
 from .control.gains import load_gains
-from .errors import InputError
+from .errors import InputError, SimulationError
 from .experiment import (CONTROLLERS, OutputFolder, comparison_table, metrics_document,
                          run_controllers, write_scenario_files)
-from .params import load_params
+from .params import Params, load_params
 from .scenario import builtin_names, load_scenario
 
 
@@ -125,6 +125,12 @@ def faults(controllers, params_file, gains: str) -> int:
     return 0 if all(o.acceptable for o in outcomes) else 1
 
 
+def _integrator(params: Params) -> str:
+    sim = params.simulation
+    return (f"dopri5 at rtol {sim.rtol:g}" if sim.integrator == "dopri5"
+            else f"rk4 with {sim.substeps} substeps")
+
+
 @cli.command()
 @click.argument("scenario")
 @click.option("--runs", type=click.IntRange(1, 100_000), default=50, show_default=True,
@@ -133,21 +139,18 @@ def faults(controllers, params_file, gains: str) -> int:
               help="Seed of the plant draws and the sensor noise.")
 @click.option("--workers", type=click.IntRange(1, 256), default=None,
               help="Worker processes [default: every core].")
-@click.option("--substeps", type=click.IntRange(1, 10_000), default=20, show_default=True,
-              help="RK4 steps per sample: stiff drawn plants need more than the default 5 "
-                   "(docs/robustness.md).")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Output folder [default: results/robustness-SCENARIO].")
 @common_options
-def robustness(scenario: str, runs: int, seed: int, workers, substeps: int, out: Path | None,
-               params_file, gains: str, overwrite: bool) -> None:
+def robustness(scenario: str, runs: int, seed: int, workers, out: Path | None, params_file,
+               gains: str, overwrite: bool) -> None:
     """Monte Carlo study: PID, SMC and ASMC on the same perturbed plants (model.md ranges)."""
     import json
 
     from .experiment import text_table
     from .plotting import robustness_figure, save
     from .robustness import robustness_study, runs_table
-    base = load_params(params_file).replace(simulation={"substeps": substeps})
+    base = load_params(params_file)
     gain_set = load_gains(gains)
     sc = load_scenario(scenario, base)
     out = out or Path("results") / f"robustness-{Path(scenario).stem}"
@@ -170,7 +173,7 @@ def robustness(scenario: str, runs: int, seed: int, workers, substeps: int, out:
                                             encoding="utf-8")
         save(robustness_figure(study), stage / "robustness.png")
     click.echo(f"\n{sc.name}: {study['metric']} over {runs} perturbed plants (seed {seed}), "
-               f"gains '{gain_set.name}', {substeps} substeps\n")
+               f"gains '{gain_set.name}', {_integrator(base)}\n")
     click.echo(text_table(["controller", "cylinder", "median", "p90", "max", "no value",
                            "best on the same plant"], rows))
     if study["errors"]:
@@ -192,12 +195,16 @@ def report(out: Path, params_file, gains: str, overwrite: bool) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point: bad input -> one line on stderr and exit code 2."""
+    """Entry point: bad input -> one line on stderr and exit code 2; a run that cannot go on
+    (a plant that cannot be integrated) -> one line and exit code 1."""
     try:
         code = cli.main(args=argv, prog_name="dtaas", standalone_mode=False)
     except InputError as err:
         click.echo(f"dtaas: error: {err}", err=True)
         return 2
+    except SimulationError as err:
+        click.echo(f"dtaas: error: {err}", err=True)
+        return 1
     except click.exceptions.Abort:
         click.echo("dtaas: aborted", err=True)
         return 1

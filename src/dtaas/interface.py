@@ -15,10 +15,11 @@ from typing import Protocol
 import numpy as np
 
 from .control.controller import Controller, Measurement, Reference
+from .errors import SimulationError
 from .params import Params
 from .plant.equilibrium import equilibrium_state
 from .plant.layout import N_STATE, pack
-from .plant.model import rk4_steps
+from .plant.integrate import INTEGRATORS, N_STATS, N_WORK, absolute_tolerances, advance
 from .plant.sensors import draw_noise, measure_cylinders, pack_sensors
 from .scenario import Scenario
 
@@ -48,7 +49,10 @@ class HydraulicPlant:
         self._k, self._sn = pack(self.params), pack_sensors(self.params)
         seed = self.params.simulation.seed if seed is None else seed
         self._noise_x, self._noise_p = draw_noise(self.params, n_samples, seed)
-        self._work = np.empty((5, N_STATE))
+        self._work = np.empty((N_WORK, N_STATE))
+        self._atol = absolute_tolerances()
+        self._step = np.array([self.sample_time])
+        self.integration = np.zeros(N_STATS, dtype=np.int64)   # evaluations, accepted, rejected
         self._meas = np.zeros((2, 3))
         self.state = np.zeros(N_STATE)
         self._k_sample = 0
@@ -56,6 +60,7 @@ class HydraulicPlant:
     def reset(self, x_front: float, x_rear: float) -> None:
         self.state = equilibrium_state(self.params, x_front, x_rear)
         self._k_sample = 0
+        self._step[0] = self.sample_time
 
     def measure(self, disturbance: np.ndarray) -> tuple[Measurement, Measurement]:
         k = self._k_sample
@@ -66,8 +71,13 @@ class HydraulicPlant:
 
     def hold(self, commands: tuple[float, float], disturbance: np.ndarray) -> None:
         sim = self.params.simulation
-        rk4_steps(self.state, np.asarray(commands, dtype=np.float64), disturbance, self._k,
-                  sim.sample_time / sim.substeps, sim.substeps, self._work)
+        if not advance(INTEGRATORS[sim.integrator], self.state,
+                       np.asarray(commands, dtype=np.float64), disturbance, self._k,
+                       self.sample_time, sim.substeps, sim.rtol, self._atol, self._step,
+                       self._work, self.integration):
+            raise SimulationError(f"the plant could not be integrated past sample "
+                                  f"{self._k_sample} ({sim.integrator}); check the plant "
+                                  f"parameters")
         self._k_sample += 1
 
 

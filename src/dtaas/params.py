@@ -21,16 +21,19 @@ from .errors import InputError
 
 def _p(default: float, unit: str, doc: str, source: str, *, lo: float | None = 0.0,
        hi: float | None = None, lo_open: bool = True, hi_open: bool = False,
-       kind: type = float) -> Any:
-    """A parameter field: default, unit, meaning, source and allowed range ``lo .. hi``."""
+       kind: type = float, choices: tuple[str, ...] = ()) -> Any:
+    """A parameter field: default, unit, meaning, source and allowed range ``lo .. hi``
+    (or, for ``kind=str``, the allowed ``choices``)."""
     return field(default=default, metadata=dict(unit=unit, doc=doc, source=source, lo=lo,
                                                 hi=hi, lo_open=lo_open, hi_open=hi_open,
-                                                kind=kind))
+                                                kind=kind, choices=choices))
 
 
 def _describe_range(meta: dict) -> str:
     if meta["kind"] is bool:
         return "true or false"
+    if meta["kind"] is str:
+        return "one of " + ", ".join(f'"{c}"' for c in meta["choices"])
     lo, hi = meta["lo"], meta["hi"]
     parts = []
     if lo is not None:
@@ -79,6 +82,11 @@ def check_value(where: str, name: str, value: Any, meta: dict) -> Any:
     allowed = _describe_range(meta)
     if kind is bool:
         if not isinstance(value, bool):
+            raise InputError(f"{where}: {name} = {shown(value)} is not allowed; expected "
+                             f"{allowed}")
+        return value
+    if kind is str:
+        if value not in meta["choices"]:
             raise InputError(f"{where}: {name} = {shown(value)} is not allowed; expected "
                              f"{allowed}")
         return value
@@ -293,9 +301,15 @@ class Sensors(_Group):
 class Simulation(_Group):
     sample_time: float = _p(1.0e-3, "s", "controller sample time Ts (zero-order hold)",
                             "paper sec. 4.3.1 (1 kHz)", hi=0.1)
-    substeps: int = _p(5, "-", "RK4 plant steps per sample (step Ts/substeps)",
-                       "within 1e-8 m of Radau on every built-in scenario, "
-                       "docs/performance.md", lo=1, lo_open=False, hi=10000, kind=int)
+    integrator: str = _p("dopri5", "-", "plant integrator over each sample: adaptive "
+                         "Dormand-Prince 5(4) or fixed-step RK4", "docs/performance.md",
+                         kind=str, choices=("dopri5", "rk4"))
+    rtol: float = _p(1.0e-7, "-", "relative local error tolerance of each dopri5 step",
+                     "within 1e-8 m of Radau on every built-in scenario, docs/performance.md",
+                     lo=1.0e-13, lo_open=False, hi=1.0e-2)
+    substeps: int = _p(5, "-", "RK4 steps per sample (integrator rk4 only; step Ts/substeps)",
+                       "within 1e-8 m of Radau on the nominal plant, docs/performance.md",
+                       lo=1, lo_open=False, hi=10000, kind=int)
     seed: int = _p(0, "-", "seed of the sensor noise", "reproducibility", lo=0, lo_open=False,
                    hi=2 ** 63 - 1, kind=int)
 

@@ -1,9 +1,10 @@
-"""Reference closed loop with SciPy ``solve_ivp`` in place of the fixed RK4 substeps.
+"""Reference closed loop with SciPy ``solve_ivp`` in place of the compiled integrators.
 
 The same sensors, controllers (compiled laws) and held commands as :mod:`dtaas.simulate`,
 but the plant is integrated by ``solve_ivp`` over each sample, restarted at every sample
 (the command is discontinuous there). With ``Radau`` at tight tolerance it is the accuracy
-oracle of the substeps; with ``RK45`` it is the speed baseline of docs/performance.md.
+oracle of :mod:`dtaas.plant.integrate`; with ``RK45`` it is the speed baseline of
+docs/performance.md.
 """
 
 from __future__ import annotations
@@ -16,22 +17,12 @@ from .control.gains import GainSet, load_gains
 from .control.kernel import controller_step
 from .control.layout import KINDS, N_STATE as N_CSTATE
 from .params import Params
-from .plant.layout import N_CYL_STATE, N_STATE, P1, P2, V, X, XV, XVD
+from .plant.integrate import absolute_tolerances
+from .plant.layout import N_STATE
 from .plant.model import rhs_python
 from .plant.sensors import measure_cylinders
 from .scenario import Scenario
 from .simulate import prepare
-
-
-def absolute_tolerances(scale: float = 1.0) -> np.ndarray:
-    """Per-state absolute tolerances: m, m/s, Pa, spool fraction, 1/s (times ``scale``)."""
-    atol = np.empty(N_STATE)
-    for i in range(2):
-        o = i * N_CYL_STATE
-        atol[o + X], atol[o + V] = 1e-12, 1e-10
-        atol[o + P1] = atol[o + P2] = 1e-3
-        atol[o + XV], atol[o + XVD] = 1e-12, 1e-9
-    return atol * scale
 
 
 def solve_ivp_loop(scenario: Scenario, controller: str = "asmc", *,

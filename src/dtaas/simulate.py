@@ -1,15 +1,17 @@
-"""Sampled-data closed loop: 1 kHz zero-order hold, one-sample computation delay, fixed RK4
-plant substeps (model.md sec. 2). The whole loop is one compiled kernel.
+"""Sampled-data closed loop: 1 kHz zero-order hold, one-sample computation delay, the truth
+model integrated over each sample (model.md sec. 2). The whole loop is one compiled kernel.
 
 Per sample ``k`` (``t_k = k Ts`` from an integer counter): measure the state, run each
 cylinder's controller, hold the command (the previous sample's with the computation delay)
-over ``substeps`` RK4 steps of the truth model.
+while the plant is integrated to ``t_k+1`` (:mod:`dtaas.plant.integrate`: adaptive
+Dormand-Prince 5(4) by default, or fixed RK4 substeps).
 """
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -19,31 +21,35 @@ from .control.gains import GainSet, load_gains
 from .control.kernel import controller_step
 from .control.layout import KINDS, S_DHAT, S_FAULT_CODE, S_NODES, S_SURFACE
 from .control.layout import N_STATE as N_CSTATE
+from .errors import SimulationError
 from .params import Params
 from .plant.equilibrium import equilibrium_state
+from .plant.integrate import (INTEGRATORS, MIN_STEP_FRACTION, N_STATS, N_WORK,
+                              absolute_tolerances, advance)
 from .plant.layout import N_CYL_STATE, N_STATE, P1, P2, V, X, XV, pack
-from .plant.model import rk4_steps
 from .plant.sensors import draw_noise, measure_cylinders, pack_sensors
 from .scenario import Scenario
 
 N_DIAG = 4   # surface [m], disturbance estimate [m/s], node count, fault code
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def closed_loop(kind, gains, design, k, sn, y0, x_ref, v_ref, dist, noise_x, noise_p,
-                n_sub, ts, delay, out_y, out_u, out_meas, out_diag):
+                method, n_sub, rtol, atol, ts, delay, out_y, out_u, out_meas, out_diag, stats):
     """Run the loop over ``len(x_ref)`` samples; fill the (N, ...) output arrays in place.
 
     ``gains``/``design`` are (2, ...) per cylinder; ``out_y[k]`` is the state at ``t_k``,
-    ``out_u[k]`` the command applied over ``[t_k, t_k+1)``.
+    ``out_u[k]`` the command applied over ``[t_k, t_k+1)``; ``stats`` counts the plant's
+    derivative evaluations, accepted and rejected steps. Returns the number of samples run:
+    less than ``len(x_ref)`` if the plant integration failed in the last of them.
     """
     n = x_ref.shape[0]
     st = np.zeros((2, N_CSTATE))
     y = y0.copy()
-    work = np.empty((5, N_STATE))
+    work = np.empty((N_WORK, N_STATE))
     u_new = np.zeros(2)
     u_held = np.zeros(2)
-    h = ts / n_sub
+    step = np.array([ts])
     meas = np.zeros((2, 3))
     for kk in range(n):
         measure_cylinders(y, noise_x[kk], noise_p[kk], dist[kk], sn, meas)
@@ -60,9 +66,19 @@ def closed_loop(kind, gains, design, k, sn, y0, x_ref, v_ref, dist, noise_x, noi
             u_held[0], u_held[1] = u_new[0], u_new[1]
         out_y[kk] = y
         out_u[kk, 0], out_u[kk, 1] = u_held[0], u_held[1]
-        rk4_steps(y, u_held, dist[kk], k, h, n_sub, work)
+        if not advance(method, y, u_held, dist[kk], k, ts, n_sub, rtol, atol, step, work,
+                       stats):
+            return kk
         if delay:
             u_held[0], u_held[1] = u_new[0], u_new[1]
+    return n
+
+
+class IntegrationStats(NamedTuple):
+    """What the plant integration of one run cost: derivative evaluations, steps taken."""
+    evaluations: int
+    accepted: int
+    rejected: int
 
 
 @dataclass(frozen=True)
@@ -70,7 +86,7 @@ class Result:
     """One closed-loop run: arrays (N, 2) per cylinder [front, rear], SI units.
 
     ``fault`` holds the controller's fault code per sample (0: none; names in
-    ``dtaas.control.layout.FAULT_NAMES``).
+    ``dtaas.control.layout.FAULT_NAMES``); ``integration`` what the plant integration cost.
     """
     scenario: Scenario
     controller: str
@@ -92,6 +108,7 @@ class Result:
     nodes: np.ndarray
     fault: np.ndarray
     disturbance: np.ndarray = field(repr=False)
+    integration: IntegrationStats | None = None
 
     @property
     def error(self) -> np.ndarray:
@@ -127,19 +144,31 @@ def prepare(scenario: Scenario, params: Params, seed: int | None = None) -> Loop
 
 
 def run_prepared(inputs: LoopInputs, kind: int, gains: np.ndarray, design: np.ndarray,
-                 params: Params) -> tuple[np.ndarray, ...]:
-    """Run the compiled loop; returns (y, u, meas, diag) arrays."""
+                 params: Params) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                          IntegrationStats]:
+    """Run the compiled loop; returns the (y, u, meas, diag) arrays and the integration cost.
+
+    Raises :class:`SimulationError` if the plant cannot be integrated (a non-finite state).
+    """
     n = len(inputs.t)
     out_y = np.empty((n, N_STATE))
     out_u = np.empty((n, 2))
     out_meas = np.empty((n, 2, 3))
     out_diag = np.empty((n, 2, N_DIAG))
+    stats = np.zeros(N_STATS, dtype=np.int64)
     sim = params.simulation
-    closed_loop(kind, np.ascontiguousarray(gains), np.ascontiguousarray(design), inputs.k,
-                inputs.sn, inputs.y0, inputs.x_ref, inputs.v_ref, inputs.dist, inputs.noise_x,
-                inputs.noise_p, sim.substeps, sim.sample_time, params.sensors.computation_delay,
-                out_y, out_u, out_meas, out_diag)
-    return out_y, out_u, out_meas, out_diag
+    done = closed_loop(kind, np.ascontiguousarray(gains), np.ascontiguousarray(design),
+                       inputs.k, inputs.sn, inputs.y0, inputs.x_ref, inputs.v_ref, inputs.dist,
+                       inputs.noise_x, inputs.noise_p, INTEGRATORS[sim.integrator],
+                       sim.substeps, sim.rtol, absolute_tolerances(), sim.sample_time,
+                       params.sensors.computation_delay, out_y, out_u, out_meas, out_diag,
+                       stats)
+    if done < n:
+        raise SimulationError(
+            f"the plant could not be integrated past t = {inputs.t[done]:.4f} s "
+            f"({sim.integrator}): its state became non-finite or too stiff to step "
+            f"(step below {MIN_STEP_FRACTION:g} Ts); check the plant parameters")
+    return out_y, out_u, out_meas, out_diag, IntegrationStats(*(int(c) for c in stats))
 
 
 def simulate(scenario: Scenario, controller: str = "asmc", *, params: Params | None = None,
@@ -157,12 +186,13 @@ def simulate(scenario: Scenario, controller: str = "asmc", *, params: Params | N
     # the controllers' beliefs, sampled at the loop's rate (watchdog times -> samples)
     g = gains.vector(controller, dataclasses.replace(design_params, simulation=params.simulation))
     d = pack_design(design_params)
-    y, u, meas, diag = run_prepared(inputs, KINDS[controller], np.stack([g, g]),
-                                    np.stack([d, d]), params)
+    y, u, meas, diag, cost = run_prepared(inputs, KINDS[controller], np.stack([g, g]),
+                                          np.stack([d, d]), params)
     cols = lambda j: y[:, j::N_CYL_STATE]   # noqa: E731 - (N, 2) view of one state
     return Result(scenario=scenario, controller=controller, gains=gains.name,
                   seed=params.simulation.seed if seed is None else seed, params=params,
                   t=inputs.t, x=cols(X), v=cols(V), p1=cols(P1), p2=cols(P2), spool=cols(XV),
                   u=u, x_meas=meas[:, :, 0], x_ref=inputs.x_ref, v_ref=inputs.v_ref,
                   surface=diag[:, :, 0], disturbance_estimate=diag[:, :, 1],
-                  nodes=diag[:, :, 2], fault=diag[:, :, 3], disturbance=inputs.dist)
+                  nodes=diag[:, :, 2], fault=diag[:, :, 3], disturbance=inputs.dist,
+                  integration=cost)

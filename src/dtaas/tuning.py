@@ -534,8 +534,8 @@ def run_summary(controller: str, gains: GainSet, scenario: Scenario, plant: Para
     inp = _inputs(scenario, plant, seed)
     g = gains.vector(controller, design)
     d = pack_design(design)
-    y, u, _, diag = run_prepared(inp, KINDS[controller], np.stack([g, g]), np.stack([d, d]),
-                                 plant)
+    y, u, _, diag, _ = run_prepared(inp, KINDS[controller], np.stack([g, g]),
+                                    np.stack([d, d]), plant)
     x = y[:, [X, N_CYL_STATE + X]]
     e = x - inp.x_ref
     w = scenario.windows[0]

@@ -13,7 +13,7 @@ from .layout import (DM_KVR, DM_KVS, DM_N, DM_PS, DM_UVR, DM_UVS, G_ALPHA, G_BET
 from .rbf import rbf_step
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def asmc_update(st, g, d, x, p1, p2, xr, vr, dt):
     """One sample -> command [V], unsaturated.
 

@@ -7,13 +7,13 @@ import math
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def sat(x):
     """Unit saturation: x clipped to [-1, 1] (the paper's sat(.))."""
     return min(max(x, -1.0), 1.0)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def integrate_allowed(command, limit, push):
     """Conditional-integration anti-windup.
 
@@ -28,7 +28,7 @@ def integrate_allowed(command, limit, push):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def dead_zone_inverse(xv_d, u_vr, u_vs, k_vr, k_vs, width):
     """Smooth inverse of the valve dead zone (paper eqs. 12-14, corrected; Tao & Kokotovic).
 

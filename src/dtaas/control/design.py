@@ -33,7 +33,7 @@ def pack_design(params: Params) -> np.ndarray:
     return d
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def full_opening_speed(p1, p2, extend, d):
     """Rod speed [m/s] at full opening for the measured chamber pressures [Pa].
 
@@ -55,7 +55,7 @@ def full_opening_speed(p1, p2, extend, d):
     return m * kf * math.sqrt(n * n * n * margin / den) / d[DM_A2]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def drift_speed(p1, p2, d):
     """Known part ``f`` [m/s]: rod drift from cross-piston leakage ``-Ci (p1 - p2) / A1``."""
     return -d[DM_CI] * (p1 - p2) / d[DM_A1]

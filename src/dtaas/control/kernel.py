@@ -26,7 +26,7 @@ TRACK_CHECK = 50.0           # samples between two looks of the tracking supervi
 TRACK_MIN_STEP = 5.0e-5      # m: progress toward the reference that counts (2.5 x noise)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _fault(st, code):
     st[S_FAULT] = 1.0
     st[S_FAULT_CODE] = code
@@ -34,7 +34,7 @@ def _fault(st, code):
     return 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _tracking_lost(st, g, x, xr):
     """Supervision of a stuck valve or a runaway: looking every ``TRACK_CHECK`` samples, the
     error stays above the limit while the rod does not approach the reference (it moved less
@@ -51,7 +51,7 @@ def _tracking_lost(st, g, x, xr):
     return st[S_TRACK_COUNT] >= g[G_TRACK_SAMPLES]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def controller_step(kind, st, g, d, x, p1, p2, xr, vr, dt):
     """Measured x [m], p1, p2 [Pa]; reference xr [m], vr [m/s] -> saturated command [V]."""
     if not (math.isfinite(x) and math.isfinite(p1) and math.isfinite(p2)

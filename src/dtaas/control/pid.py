@@ -10,7 +10,7 @@ from .layout import (DM_ULIM, G_KD, G_KFF, G_KI, G_KP, G_TF, S_DFILT, S_INTEG, S
                      S_XPREV)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def pid_update(st, g, d, x, xr, vr, dt):
     """One sample: position x, reference xr [m] and its velocity vr [m/s] -> command [V].
 

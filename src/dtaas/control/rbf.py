@@ -24,14 +24,14 @@ from .layout import (G_ADD_DIST, G_ADD_SURFACE, G_CENTRE_RATE, G_GAMMA, G_MAX_NO
 GAUSSIAN_CUTOFF = 40.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _dist2(st, j, z0, z1, z2):
     o = S_CENTRES + j * RBF_DIM
     a, b, c = z0 - st[o], z1 - st[o + 1], z2 - st[o + 2]
     return a * a + b * b + c * c
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _nearest(st, n, z0, z1, z2):
     best, best_d2 = -1, math.inf
     for j in range(n):
@@ -41,7 +41,7 @@ def _nearest(st, n, z0, z1, z2):
     return best, best_d2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _remove(st, j, n):
     """Delete node j by moving the last node (n - 1) into its place."""
     last = n - 1
@@ -52,7 +52,7 @@ def _remove(st, j, n):
     st[S_WEIGHTS + last] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def rbf_step(st, g, z0, z1, z2, s, dt, adapt):
     """Estimate ``f1_hat`` [m/s] at input z, then grow, adapt, move and merge the network."""
     n = int(st[S_NODES])

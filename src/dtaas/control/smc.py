@@ -11,7 +11,7 @@ from .layout import (DM_KVR, DM_KVS, DM_ULIM, G_EPS, G_K1, G_K2, G_K3, G_PHI, S_
                      S_SURFACE)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def smc_update(st, g, d, x, p1, p2, xr, vr, dt):
     """One sample -> command [V], unsaturated.
 

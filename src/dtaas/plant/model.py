@@ -8,9 +8,9 @@ Speed (docs/performance.md). The kernels use ``error_model="numpy"``: a division
 inf/nan instead of raising (no divisor of a valid plant can vanish: volumes, pressure scales,
 the Stribeck velocity, the mass matrix). It is not ``fastmath``: IEEE arithmetic is unchanged,
 but without the exception branches numba can drop the reference counting of the array
-arguments. The per-cylinder rates and the full derivative are inlined (numba IR) into
-``rk4_steps``, so one RK4 substep is a single function without calls other than libm's
-``exp`` and ``tanh``, and what is constant over a sample is computed once per sample. The
+arguments. The per-cylinder rates and the full derivative are inlined (numba IR) into the
+integrators of :mod:`.integrate`, so one step is a single function without calls other than
+libm's ``exp`` and ``tanh``, and what is constant over a sample is computed once per sample. The
 shortcuts below (closed valve edges, saturated bulk modulus, friction at speed, no leak)
 return the same bits as the full expressions.
 """
@@ -239,7 +239,7 @@ def rhs(y, u, dist, k, dydt):
 
 @njit(**_INLINE)
 def _rhs(y, xv_ref0, xv_ref1, dist, k, dydt, v_coul):
-    """``rhs`` with the per-sample constants given (inlined into ``rk4_steps``)."""
+    """``rhs`` with the per-sample constants given (inlined into the integrators)."""
     f1 = _cylinder_rates(y, 0, xv_ref0, dist, k, dydt, v_coul) - k[K_G1]
     f2 = _cylinder_rates(y, 1, xv_ref1, dist, k, dydt, v_coul) - k[K_G2]
     # rigid platform: [M11 M12; M12 M22] acc = F - G (model.md sec. 2)
@@ -247,31 +247,6 @@ def _rhs(y, xv_ref0, xv_ref1, dist, k, dydt, v_coul):
     det = m11 * m22 - m12 * m12
     dydt[V] = (m22 * f1 - m12 * f2) / det
     dydt[N_CYL_STATE + V] = (m11 * f2 - m12 * f1) / det
-
-
-@njit(**_JIT)
-def rk4_steps(y, u, dist, k, h, n, work):
-    """Advance ``y`` in place by ``n`` classical RK4 steps of ``h`` [s] with held inputs.
-
-    ``work`` is a (5, N_STATE) scratch array (k1..k4 and the stage state). What is constant
-    over the sample (spool references, the Coulomb velocity scale) is computed once.
-    """
-    k1, k2, k3, k4, ys = work[0], work[1], work[2], work[3], work[4]
-    r0, r1 = spool_reference(u[0], dist, 0, k), spool_reference(u[1], dist, 1, k)
-    vc = coulomb_velocity(k)
-    for _ in range(n):
-        _rhs(y, r0, r1, dist, k, k1, vc)
-        for j in range(N_STATE):
-            ys[j] = y[j] + 0.5 * h * k1[j]
-        _rhs(ys, r0, r1, dist, k, k2, vc)
-        for j in range(N_STATE):
-            ys[j] = y[j] + 0.5 * h * k2[j]
-        _rhs(ys, r0, r1, dist, k, k3, vc)
-        for j in range(N_STATE):
-            ys[j] = y[j] + h * k3[j]
-        _rhs(ys, r0, r1, dist, k, k4, vc)
-        for j in range(N_STATE):
-            y[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
 
 
 def rhs_python(t, y, u, dist, k):

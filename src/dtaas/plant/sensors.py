@@ -40,25 +40,25 @@ def draw_noise(params: Params, n_samples: int, seed: int) -> tuple[np.ndarray, n
     return pos, pres
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _quantise(value, step, on):
     return math.floor(value / step + 0.5) * step if on else value
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def measure_position(x, noise, offset, sn):
     """Measured rod position [m]."""
     return _quantise(x + noise + offset, sn[SN_POS_RES], sn[SN_QUANT] != 0.0)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def measure_pressure(p, noise, sn):
     """Measured chamber pressure [Pa], clipped to the sensor range 0 .. full scale."""
     v = min(max(p + noise, 0.0), sn[SN_P_RANGE])
     return _quantise(v, sn[SN_P_LSB], sn[SN_QUANT] != 0.0)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def measure_cylinders(y, noise_x, noise_p, dist, sn, out):
     """Fill ``out`` (2, 3) with the measured position [m] and pressures [Pa] of both cylinders.
 
