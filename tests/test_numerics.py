@@ -122,7 +122,7 @@ def test_dopri5_tolerance_proportionality(open_loop_window):
     for rtol in (1e-5, 1e-6, 1e-7, 1e-8):
         y, step, stats = y0.copy(), np.array([0.04]), np.zeros(3, dtype=np.int64)
         assert dopri5_sample(y, u, dist, k, 0.04, rtol, absolute_tolerances(), step, work,
-                             stats)
+                             stats, False)
         errors.append(float(np.max(np.abs(y - ref) / scale)))
         steps.append(int(stats[1]))
         assert errors[-1] <= rtol

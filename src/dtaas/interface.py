@@ -74,7 +74,7 @@ class HydraulicPlant:
         if not advance(INTEGRATORS[sim.integrator], self.state,
                        np.asarray(commands, dtype=np.float64), disturbance, self._k,
                        self.sample_time, sim.substeps, sim.rtol, self._atol, self._step,
-                       self._work, self.integration):
+                       self._work, self.integration, False):
             raise SimulationError(f"the plant could not be integrated past sample "
                                   f"{self._k_sample} ({sim.integrator}); check the plant "
                                   f"parameters")

@@ -15,26 +15,8 @@ from .plant.layout import CYLINDERS, D_LEAK, D_SPOOL_OFFSET
 from .scenario import Window
 
 
-def mean_abs(e: np.ndarray) -> float:
-    return float(np.mean(np.abs(e)))
-
-
-def max_abs(e: np.ndarray) -> float:
-    return float(np.max(np.abs(e)))
-
-
 def rms(e: np.ndarray) -> float:
     return float(np.sqrt(np.mean(e * e)))
-
-
-def iae(e: np.ndarray, dt: float) -> float:
-    """Integral of |e| [unit of e * s] (rectangle rule on the samples)."""
-    return float(np.sum(np.abs(e)) * dt)
-
-
-def itae(e: np.ndarray, tau: np.ndarray, dt: float) -> float:
-    """Integral of (t - t_start) |e| [unit of e * s^2]."""
-    return float(np.sum(tau * np.abs(e)) * dt)
 
 
 def settling_time(e: np.ndarray, tau: np.ndarray, band: float) -> float:
@@ -61,27 +43,36 @@ def chattering(u: np.ndarray) -> float:
     return float(np.mean(np.abs(np.diff(u)))) if len(u) > 1 else 0.0
 
 
+def window_slice(t: np.ndarray, start: float, stop: float) -> slice:
+    """The samples ``start <= t < stop`` of the sorted sample times (1e-12 s tolerance)."""
+    return slice(int(np.searchsorted(t, start - 1e-12, side="left")),
+                 int(np.searchsorted(t, stop - 1e-12, side="left")))
+
+
 def cylinder_metrics(t: np.ndarray, x: np.ndarray, x_ref: np.ndarray, u: np.ndarray,
                      start: float, stop: float, band: float, x_ref_before: float) -> dict:
     """All metrics of one cylinder over ``start <= t < stop``; mm, s, %, V."""
-    m = (t >= start - 1e-12) & (t < stop - 1e-12)
-    tw, e, uw = t[m], x[m] - x_ref[m], u[m]
+    m = window_slice(t, start, stop)
+    tw, xw, uw = t[m], x[m], u[m]
+    e = xw - x_ref[m]
+    abs_e = np.abs(e)
     dt = float(t[1] - t[0])
     tau = tw - tw[0]
     last_second = tw >= tw[-1] - 1.0 + 1e-12
-    step = float(x_ref[m][-1] - x_ref_before)
+    final = float(x_ref[m][-1])
+    step = final - x_ref_before
     ts = settling_time(e, tau, band)
     return {
-        "mean_abs_error_mm": mean_abs(e) * 1e3,
-        "max_abs_error_mm": max_abs(e) * 1e3,
+        "mean_abs_error_mm": float(np.mean(abs_e)) * 1e3,
+        "max_abs_error_mm": float(np.max(abs_e)) * 1e3,
         "rms_error_mm": rms(e) * 1e3,
-        "iae_mm_s": iae(e, dt) * 1e3,
-        "itae_mm_s2": itae(e, tau, dt) * 1e3,
+        "iae_mm_s": float(np.sum(abs_e)) * dt * 1e3,            # integral of |e|
+        "itae_mm_s2": float(np.dot(tau, abs_e)) * dt * 1e3,     # of (t - t_start) |e|
         "settling_time_s": None if math.isinf(ts) else ts,
         "settled": not math.isinf(ts),
         "settling_band_mm": band * 1e3,
         "overshoot_percent": (None if abs(step) < 1e-9
-                              else overshoot_percent(x[m], float(x_ref[m][-1]), step)),
+                              else overshoot_percent(xw, final, step)),
         "steady_state_error_mm": float(np.mean(e[last_second])) * 1e3,
         "control_effort_v": rms(uw),
         "chattering_v": chattering(uw),
@@ -91,10 +82,12 @@ def cylinder_metrics(t: np.ndarray, x: np.ndarray, x_ref: np.ndarray, u: np.ndar
 def platform_metrics(t: np.ndarray, x: np.ndarray, x_ref: np.ndarray, spacing: float,
                      start: float, stop: float) -> dict:
     """Pitch-angle error ``theta - theta_ref`` (paper eq. 1) [deg] over the window."""
-    m = (t >= start - 1e-12) & (t < stop - 1e-12)
+    m = window_slice(t, start, stop)
     err = np.degrees(pitch_angle(x[m, 0], x[m, 1], spacing)
                      - pitch_angle(x_ref[m, 0], x_ref[m, 1], spacing))
-    return {"mean_abs_pitch_error_deg": mean_abs(err), "max_abs_pitch_error_deg": max_abs(err)}
+    abs_err = np.abs(err)
+    return {"mean_abs_pitch_error_deg": float(np.mean(abs_err)),
+            "max_abs_pitch_error_deg": float(np.max(abs_err))}
 
 
 def window_metrics(result, window: Window) -> dict:

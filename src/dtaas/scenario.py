@@ -141,7 +141,10 @@ def move_duration(distance: float, v_max: float, a_max: float) -> float:
 
 
 def _moves(p: dict[str, Any], t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Trapezoidal-velocity (S-shaped position) moves, each starting at its ``time``."""
+    """Trapezoidal-velocity (S-shaped position) moves, each starting at its ``time``.
+
+    Each move is evaluated only over its own duration; after it the position holds.
+    """
     vm, am = p["max_velocity"], p["max_acceleration"]
     pos = np.full_like(t, p["initial"])
     vel = np.zeros_like(t)
@@ -154,20 +157,25 @@ def _moves(p: dict[str, Any], t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         v_peak = min(vm, math.sqrt(d * am))
         t_acc = v_peak / am
         t_tot = move_duration(d, vm, am)
-        tau = t - t0
-        active = tau >= 0.0
-        tau_c = np.clip(tau, 0.0, t_tot)
-        s = np.where(tau_c < t_acc, 0.5 * am * tau_c ** 2,
-                     np.where(tau_c <= t_tot - t_acc,
-                              0.5 * am * t_acc ** 2 + v_peak * (tau_c - t_acc),
-                              d - 0.5 * am * (t_tot - tau_c) ** 2))
-        v = np.where(tau_c < t_acc, am * tau_c,
-                     np.where(tau_c <= t_tot - t_acc, v_peak, am * (t_tot - tau_c)))
-        v = np.where((tau >= 0.0) & (tau <= t_tot), v, 0.0)
-        pos = np.where(active, start_pos + sgn * s, pos)
-        vel = np.where(active, sgn * v, vel)
+        first = int(np.searchsorted(t, t0, side="left"))       # t - t0 >= 0 from here on
+        tau = t[first:] - t0
+        end = first + int(np.searchsorted(tau, t_tot, side="right"))   # tau > t_tot beyond
+        s, v = _move_profile(tau[:end - first], d, v_peak, t_acc, t_tot, am)
+        pos[first:end], vel[first:end] = start_pos + sgn * s, sgn * v
+        s_end, _ = _move_profile(np.array([t_tot]), d, v_peak, t_acc, t_tot, am)
+        pos[end:], vel[end:] = start_pos + sgn * s_end[0], sgn * 0.0
         start_pos = target
     return pos, vel
+
+
+def _move_profile(tau: np.ndarray, d: float, v_peak: float, t_acc: float, t_tot: float,
+                  am: float) -> tuple[np.ndarray, np.ndarray]:
+    """Distance [m] and speed [m/s] of one move at ``0 <= tau <= t_tot`` into it."""
+    s = np.where(tau < t_acc, 0.5 * am * tau ** 2,
+                 np.where(tau <= t_tot - t_acc, 0.5 * am * t_acc ** 2 + v_peak * (tau - t_acc),
+                          d - 0.5 * am * (t_tot - tau) ** 2))
+    v = np.where(tau < t_acc, am * tau, np.where(tau <= t_tot - t_acc, v_peak, am * (t_tot - tau)))
+    return s, v
 
 
 def _disturbance(d: dict[str, Any], t: np.ndarray) -> np.ndarray:

@@ -34,6 +34,16 @@ N_DIAG = 4   # surface [m], disturbance estimate [m/s], node count, fault code
 
 
 @njit(cache=True, error_model="numpy")
+def _same(a, b):
+    """Two (2, N_DIST) disturbance rows are equal, entry by entry."""
+    for i in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            if a[i, j] != b[i, j]:
+                return False
+    return True
+
+
+@njit(cache=True, error_model="numpy")
 def closed_loop(kind, gains, design, k, sn, y0, x_ref, v_ref, dist, noise_x, noise_p,
                 method, n_sub, rtol, atol, ts, delay, out_y, out_u, out_meas, out_diag, stats):
     """Run the loop over ``len(x_ref)`` samples; fill the (N, ...) output arrays in place.
@@ -66,8 +76,9 @@ def closed_loop(kind, gains, design, k, sn, y0, x_ref, v_ref, dist, noise_x, noi
             u_held[0], u_held[1] = u_new[0], u_new[1]
         out_y[kk] = y
         out_u[kk, 0], out_u[kk, 1] = u_held[0], u_held[1]
+        same_dist = kk > 0 and _same(dist[kk], dist[kk - 1])
         if not advance(method, y, u_held, dist[kk], k, ts, n_sub, rtol, atol, step, work,
-                       stats):
+                       stats, same_dist):
             return kk
         if delay:
             u_held[0], u_held[1] = u_new[0], u_new[1]

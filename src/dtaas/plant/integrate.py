@@ -23,7 +23,7 @@ import numpy as np
 from numba import njit
 
 from .layout import N_CYL_STATE, N_STATE, P1, P2, V, X, XV, XVD
-from .model import _rhs, coulomb_velocity, spool_reference
+from .model import _rhs, spool_rates, spool_reference
 
 DOPRI5, RK4 = 0, 1
 INTEGRATORS = {"dopri5": DOPRI5, "rk4": RK4}
@@ -61,44 +61,50 @@ def absolute_tolerances(scale: float = 1.0) -> np.ndarray:
 def rk4_steps(y, u, dist, k, h, n, work):
     """Advance ``y`` in place by ``n`` classical RK4 steps of ``h`` [s] with held inputs.
 
-    ``work`` is a scratch array of at least (5, N_STATE). What is constant over the sample
-    (spool references, the Coulomb velocity scale) is computed once.
+    ``work`` is a scratch array of at least (5, N_STATE). The spool references, constant over
+    the sample, are computed once.
     """
     k1, k2, k3, k4, ys = work[0], work[1], work[2], work[3], work[4]
     r0, r1 = spool_reference(u[0], dist, 0, k), spool_reference(u[1], dist, 1, k)
-    vc = coulomb_velocity(k)
     for _ in range(n):
-        _rhs(y, r0, r1, dist, k, k1, vc)
+        _rhs(y, r0, r1, dist, k, k1)
         for j in range(N_STATE):
             ys[j] = y[j] + 0.5 * h * k1[j]
-        _rhs(ys, r0, r1, dist, k, k2, vc)
+        _rhs(ys, r0, r1, dist, k, k2)
         for j in range(N_STATE):
             ys[j] = y[j] + 0.5 * h * k2[j]
-        _rhs(ys, r0, r1, dist, k, k3, vc)
+        _rhs(ys, r0, r1, dist, k, k3)
         for j in range(N_STATE):
             ys[j] = y[j] + h * k3[j]
-        _rhs(ys, r0, r1, dist, k, k4, vc)
+        _rhs(ys, r0, r1, dist, k, k4)
         for j in range(N_STATE):
             y[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
 
 
 @njit(**_JIT)
-def dopri5_sample(y, u, dist, k, ts, rtol, atol, step, work, stats):
+def dopri5_sample(y, u, dist, k, ts, rtol, atol, step, work, stats, only_command_changed):
     """Advance ``y`` in place over one sample ``ts`` [s] with held inputs, adaptively.
 
     ``step[0]`` [s] is the step size to try first; on return it holds the size proposed for
     the next sample. Within the sample the remaining time is split into equal steps no longer
     than the proposal, so the last step ends exactly at ``ts``. ``stats`` (int64) counts
-    derivative evaluations, accepted and rejected steps. ``work`` is (N_WORK, N_STATE).
+    derivative evaluations, accepted and rejected steps. ``work`` is (N_WORK, N_STATE); on
+    return ``work[0]`` is the derivative at the new ``y``. With ``only_command_changed`` the
+    call continues the previous one with the same disturbances: only the spool entries of
+    ``work[0]`` are refreshed for the new command (the same bits as a full evaluation, one
+    evaluation saved per sample).
     Returns False (``y`` unchanged since the last accepted step) if the step size falls below
     ``MIN_STEP_FRACTION * ts``: the plant is not integrable as given (non-finite states).
     """
     k1, k2, k3, k4, k5, k6, k7, ys = (work[0], work[1], work[2], work[3], work[4], work[5],
                                       work[6], work[7])
     r0, r1 = spool_reference(u[0], dist, 0, k), spool_reference(u[1], dist, 1, k)
-    vc = coulomb_velocity(k)
-    _rhs(y, r0, r1, dist, k, k1, vc)
-    stats[0] += 1
+    if only_command_changed:
+        spool_rates(y, 0, r0, dist, k, k1)
+        spool_rates(y, 1, r1, dist, k, k1)
+    else:
+        _rhs(y, r0, r1, dist, k, k1)
+        stats[0] += 1
     t, h, rejected, failed = 0.0, min(step[0], ts), False, False
     while True:
         rest = ts - t
@@ -106,24 +112,24 @@ def dopri5_sample(y, u, dist, k, ts, rtol, atol, step, work, stats):
         hh = rest / n_left
         for j in range(N_STATE):
             ys[j] = y[j] + hh * A21 * k1[j]
-        _rhs(ys, r0, r1, dist, k, k2, vc)
+        _rhs(ys, r0, r1, dist, k, k2)
         for j in range(N_STATE):
             ys[j] = y[j] + hh * (A31 * k1[j] + A32 * k2[j])
-        _rhs(ys, r0, r1, dist, k, k3, vc)
+        _rhs(ys, r0, r1, dist, k, k3)
         for j in range(N_STATE):
             ys[j] = y[j] + hh * (A41 * k1[j] + A42 * k2[j] + A43 * k3[j])
-        _rhs(ys, r0, r1, dist, k, k4, vc)
+        _rhs(ys, r0, r1, dist, k, k4)
         for j in range(N_STATE):
             ys[j] = y[j] + hh * (A51 * k1[j] + A52 * k2[j] + A53 * k3[j] + A54 * k4[j])
-        _rhs(ys, r0, r1, dist, k, k5, vc)
+        _rhs(ys, r0, r1, dist, k, k5)
         for j in range(N_STATE):
             ys[j] = y[j] + hh * (A61 * k1[j] + A62 * k2[j] + A63 * k3[j] + A64 * k4[j]
                                  + A65 * k5[j])
-        _rhs(ys, r0, r1, dist, k, k6, vc)
+        _rhs(ys, r0, r1, dist, k, k6)
         for j in range(N_STATE):
             ys[j] = y[j] + hh * (B1 * k1[j] + B3 * k3[j] + B4 * k4[j] + B5 * k5[j]
                                  + B6 * k6[j])
-        _rhs(ys, r0, r1, dist, k, k7, vc)
+        _rhs(ys, r0, r1, dist, k, k7)
         stats[0] += 6
         total = 0.0
         for j in range(N_STATE):
@@ -153,8 +159,12 @@ def dopri5_sample(y, u, dist, k, ts, rtol, atol, step, work, stats):
 
 
 @njit(**_JIT, inline="always")
-def advance(method, y, u, dist, k, ts, substeps, rtol, atol, step, work, stats):
-    """Advance ``y`` over one sample with ``method`` (``DOPRI5`` or ``RK4``); False on failure."""
+def advance(method, y, u, dist, k, ts, substeps, rtol, atol, step, work, stats,
+            only_command_changed):
+    """Advance ``y`` over one sample with ``method`` (``DOPRI5`` or ``RK4``); False on failure.
+
+    ``only_command_changed``: this sample continues the previous call's with the same
+    disturbances (see :func:`dopri5_sample`)."""
     if method == RK4:
         rk4_steps(y, u, dist, k, ts / substeps, substeps, work)
         stats[0] += 4 * substeps
@@ -163,4 +173,5 @@ def advance(method, y, u, dist, k, ts, substeps, rtol, atol, step, work, stats):
             if not math.isfinite(y[j]):
                 return False
         return True
-    return dopri5_sample(y, u, dist, k, ts, rtol, atol, step, work, stats)
+    return dopri5_sample(y, u, dist, k, ts, rtol, atol, step, work, stats,
+                         only_command_changed)

@@ -48,10 +48,11 @@ DISTURBANCE_CHANNELS = {            # name -> (index, unit, meaning)
  K_PS, K_PT, K_PRELIEF, K_KRELIEF, K_RELIEF_W,
  K_A1, K_A2, K_L, K_V01, K_V02, K_CI, K_CE, K_MP,
  K_KFLOW, K_M, K_ULIM, K_UVR, K_UVS, K_KVR, K_KVS, K_WV, K_ZV, K_CNULL, K_PCR,
- K_FC, K_FBRK, K_VST, K_BV,
+ K_FC, K_FBRK, K_VST, K_BV, K_INV_VST, K_INV_VCOUL,
  K_KSTOP, K_CSTOP,
- K_M11, K_M12, K_M22, K_G1, K_G2,
- N_PARAM) = range(41)
+ K_IM11, K_IM12, K_IM22, K_G1, K_G2,
+ N_PARAM) = range(43)
+COULOMB_SCALE = 10.0 * math.sqrt(2.0)   # Stribeck velocity / Coulomb tanh velocity scale
 
 
 def pack(params: Params) -> np.ndarray:
@@ -76,9 +77,14 @@ def pack(params: Params) -> np.ndarray:
     k[K_CNULL], k[K_PCR] = v.null_leakage, v.transition_pressure
     k[K_FC], k[K_FBRK] = fr.coulomb, fr.coulomb * fr.breakaway_ratio
     k[K_VST], k[K_BV] = fr.stribeck_velocity, fr.viscous
+    # reciprocals [s/m] of the Stribeck velocity and of the Coulomb tanh's scale v_st / (10 sqrt 2)
+    k[K_INV_VST], k[K_INV_VCOUL] = 1.0 / fr.stribeck_velocity, COULOMB_SCALE / fr.stribeck_velocity
     k[K_KSTOP], k[K_CSTOP] = es.stiffness, es.damping
     m11, m12, m22, g1, g2 = platform_matrices(params)
-    k[K_M11], k[K_M12], k[K_M22], k[K_G1], k[K_G2] = m11, m12, m22, g1, g2
+    det = m11 * m22 - m12 * m12
+    # inverse mass matrix [1/kg]: the accelerations are M^-1 (F - G)
+    k[K_IM11], k[K_IM12], k[K_IM22] = m22 / det, -m12 / det, m11 / det
+    k[K_G1], k[K_G2] = g1, g2
     return k
 
 

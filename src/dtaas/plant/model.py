@@ -25,9 +25,9 @@ from numba import njit
 from .layout import (D_CMD_OFFSET, D_FORCE, D_LEAK, D_LEAK_SCALE, D_SPOOL_OFFSET,
                      D_SPOOL_STUCK, D_SUPPLY_DROP, K_A1, K_A2, K_BETA,
                      K_BMIN, K_BV, K_CE, K_CI, K_CNULL, K_CSTOP, K_FBRK, K_FC, K_G1, K_G2,
-                     K_KFLOW, K_KRELIEF, K_KSTOP, K_KVR, K_KVS, K_L, K_M, K_M11, K_M12, K_M22,
+                     K_KFLOW, K_KRELIEF, K_KSTOP, K_KVR, K_KVS, K_L, K_M, K_IM11, K_IM12, K_IM22, K_INV_VCOUL, K_INV_VST,
                      K_PAIR, K_PCAV, K_PCR, K_PRELIEF, K_PS, K_PT, K_RELIEF_W, K_ULIM, K_UVR,
-                     K_UVS, K_V01, K_V02, K_VST, K_WV, K_ZV, N_CYL_STATE, N_DIST, N_STATE, P1,
+                     K_UVS, K_V01, K_V02, K_WV, K_ZV, N_CYL_STATE, N_DIST, N_STATE, P1,
                      P2, V, X, XV, XVD)
 
 _SQRT_2E = math.sqrt(2.0 * math.e)
@@ -93,30 +93,19 @@ def relief_flow(p, k):
     return k[K_KRELIEF] * 0.5 * (d + math.sqrt(d * d + w * w))
 
 
-@njit(**_JIT)
-def coulomb_velocity(k):
-    """Velocity scale of the Coulomb ``tanh`` [m/s]: the Stribeck velocity / (10 sqrt 2)."""
-    return k[K_VST] / (10.0 * math.sqrt(2.0))
-
-
-@njit(**_JIT)
-def friction_force(v, k):
-    """Stribeck + Coulomb + viscous friction [N] (Simscape Translational Friction form)."""
-    return _friction(v, k, coulomb_velocity(k))
-
-
 @njit(**_INLINE)
-def _friction(v, k, v_coul):
-    """``friction_force`` with the Coulomb velocity scale precomputed.
+def friction_force(v, k):
+    """Stribeck + Coulomb + viscous friction [N] (Simscape Translational Friction form).
 
-    ``sqrt(2e) (F_brk - F_C) exp(-r^2) r + F_C tanh(v / v_coul) + b v`` with ``r = v / v_st``.
-    At speed the first two terms are evaluated without ``exp``/``tanh`` where that gives the
+    ``sqrt(2e) (F_brk - F_C) exp(-r^2) r + F_C tanh(v / v_coul) + b v`` with ``r = v / v_st``
+    and ``v_coul = v_st / (10 sqrt 2)`` (both divisions as products with the packed
+    reciprocals). At speed the first two terms are evaluated without ``exp``/``tanh`` where that gives the
     same bits: ``tanh`` is exactly +-1.0 beyond 22 (glibc returns +-1 there), and once
     ``r^2 > 60`` the Stribeck term is below 2e-19 F_C (for |F_brk - F_C| < 1e6 F_C), under
     half an ulp of the Coulomb term (5.6e-17 F_C), so adding it changes nothing.
     """
-    r = v / k[K_VST]
-    a = v / v_coul
+    r = v * k[K_INV_VST]
+    a = v * k[K_INV_VCOUL]
     fc, dfb = k[K_FC], k[K_FBRK] - k[K_FC]
     if a >= _TANH_ONE:
         coulomb = fc
@@ -189,17 +178,17 @@ def cylinder_rates(y, i, u, dist, k, dydt):
     ``dp1/dt = beta/V1 (Q_PA - Q_AT - A1 v - Ci (p1-p2) - Ce p1 - Q_relief - Q_leak)``,
     ``dp2/dt = beta/V2 (Q_PB - Q_BT + A2 v + Ci (p1-p2) - Ce p2 - Q_relief)``.
     """
-    return _cylinder_rates(y, i, spool_reference(u, dist, i, k), dist, k, dydt,
-                           coulomb_velocity(k))
+    return _cylinder_rates(y, i, spool_reference(u, dist, i, k), dist, k, dydt)
 
 
-@njit(**_INLINE)
-def _cylinder_rates(y, i, xv_ref, dist, k, dydt, v_coul):
-    """``cylinder_rates`` with the per-sample constants (spool reference, v_coul) given."""
+@njit(**_JIT)
+def spool_rates(y, i, xv_ref, dist, k, dydt):
+    """Spool derivatives of cylinder ``i``: 2nd order toward the held reference ``xv_ref``
+    [fraction of full], or stuck (a fault). The only part of the derivative that depends on
+    the command, so an integrator may refresh just these two entries when only the command
+    changes (:func:`dtaas.plant.integrate.dopri5_sample`)."""
     o = i * N_CYL_STATE
-    x, v, p1, p2, xv, xvd = y[o + X], y[o + V], y[o + P1], y[o + P2], y[o + XV], y[o + XVD]
-    a1, a2 = k[K_A1], k[K_A2]
-    # 2nd-order spool toward the held reference, clipped at full opening (stroke limit)
+    xv, xvd = y[o + XV], y[o + XVD]
     wv = k[K_WV]
     if dist[i, D_SPOOL_STUCK] != 0.0:          # fault: the spool sticks where it is
         dydt[o + XV] = 0.0
@@ -207,6 +196,15 @@ def _cylinder_rates(y, i, xv_ref, dist, k, dydt, v_coul):
     else:
         dydt[o + XV] = xvd
         dydt[o + XVD] = wv * wv * (xv_ref - xv) - 2.0 * k[K_ZV] * wv * xvd
+
+
+@njit(**_INLINE)
+def _cylinder_rates(y, i, xv_ref, dist, k, dydt):
+    """``cylinder_rates`` with the spool reference (constant over a sample) given."""
+    o = i * N_CYL_STATE
+    x, v, p1, p2, xv = y[o + X], y[o + V], y[o + P1], y[o + P2], y[o + XV]
+    a1, a2 = k[K_A1], k[K_A2]
+    spool_rates(y, i, xv_ref, dist, k, dydt)
     # faults: supply pressure falling at this valve, cross-piston leakage multiplied
     ps = k[K_PS]
     if dist[i, D_SUPPLY_DROP] != 0.0:
@@ -226,7 +224,7 @@ def _cylinder_rates(y, i, xv_ref, dist, k, dydt, v_coul):
     dydt[o + P2] = bulk_modulus(p2, k) / v2 * (q_b + a2 * v + q_int - k[K_CE] * p2
                                                - relief_flow(p2, k))
     dydt[o + X] = v
-    return (a1 * p1 - a2 * p2 - _friction(v, k, v_coul) + end_stop_force(x, v, k)
+    return (a1 * p1 - a2 * p2 - friction_force(v, k) + end_stop_force(x, v, k)
             + dist[i, D_FORCE])
 
 
@@ -234,19 +232,18 @@ def _cylinder_rates(y, i, xv_ref, dist, k, dydt, v_coul):
 def rhs(y, u, dist, k, dydt):
     """Full truth-model derivative (12 states) for held commands ``u`` [V] and disturbances."""
     _rhs(y, spool_reference(u[0], dist, 0, k), spool_reference(u[1], dist, 1, k), dist, k,
-         dydt, coulomb_velocity(k))
+         dydt)
 
 
 @njit(**_INLINE)
-def _rhs(y, xv_ref0, xv_ref1, dist, k, dydt, v_coul):
-    """``rhs`` with the per-sample constants given (inlined into the integrators)."""
-    f1 = _cylinder_rates(y, 0, xv_ref0, dist, k, dydt, v_coul) - k[K_G1]
-    f2 = _cylinder_rates(y, 1, xv_ref1, dist, k, dydt, v_coul) - k[K_G2]
-    # rigid platform: [M11 M12; M12 M22] acc = F - G (model.md sec. 2)
-    m11, m12, m22 = k[K_M11], k[K_M12], k[K_M22]
-    det = m11 * m22 - m12 * m12
-    dydt[V] = (m22 * f1 - m12 * f2) / det
-    dydt[N_CYL_STATE + V] = (m11 * f2 - m12 * f1) / det
+def _rhs(y, xv_ref0, xv_ref1, dist, k, dydt):
+    """``rhs`` with the spool references given (inlined into the integrators)."""
+    f1 = _cylinder_rates(y, 0, xv_ref0, dist, k, dydt) - k[K_G1]
+    f2 = _cylinder_rates(y, 1, xv_ref1, dist, k, dydt) - k[K_G2]
+    # rigid platform: [M11 M12; M12 M22] acc = F - G (model.md sec. 2), M^-1 packed
+    im12 = k[K_IM12]
+    dydt[V] = k[K_IM11] * f1 + im12 * f2
+    dydt[N_CYL_STATE + V] = im12 * f1 + k[K_IM22] * f2
 
 
 def rhs_python(t, y, u, dist, k):

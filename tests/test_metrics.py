@@ -1,0 +1,82 @@
+"""The metric definitions of scenarios.md on an error signal whose metrics are known."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from dtaas.metrics import cylinder_metrics, platform_metrics, settling_time, window_slice
+
+TS = 1.0e-3
+T = np.arange(3000) * TS                       # 0 .. 2.999 s
+STEP_AT, STEP = 1.0, 0.010                     # a 10 mm step of the reference at 1 s
+X_REF = np.where(T >= STEP_AT, STEP, 0.0)
+TAU = 0.1                                      # s: the error decays as 2 mm exp(-t/TAU)
+ERROR = np.where(T >= STEP_AT, 0.002 * np.exp(-(T - STEP_AT) / TAU), 0.0)
+U = np.where(np.arange(len(T)) % 2 == 0, 1.0, -1.0)   # +-1 V, alternating every sample
+
+
+def _metrics(band: float = 0.0005) -> dict:
+    return cylinder_metrics(T, X_REF + ERROR, X_REF, U, STEP_AT, 3.0, band, 0.0)
+
+
+def test_window_is_start_inclusive_stop_exclusive():
+    m = window_slice(T, 1.0, 2.5)
+    assert (m.start, m.stop) == (1000, 2500)
+    assert window_slice(T, 0.0, 99.0) == slice(0, 3000)
+
+
+def test_error_integrals_and_extremes():
+    """Over the 2 s window of the exponentially decaying 2 mm error: the maximum is its start,
+    the mean, IAE and ITAE follow the geometric sums of the sampled exponential."""
+    m = _metrics()
+    q = math.exp(-TS / TAU)
+    n = 2000
+    geometric = (1 - q ** n) / (1 - q)                            # sum of q^k, k < n
+    weighted = q * (1 - (n + 1) * q ** n + n * q ** (n + 1)) / (1 - q) ** 2   # sum k q^k
+    assert m["max_abs_error_mm"] == pytest.approx(2.0, rel=1e-12)
+    assert m["mean_abs_error_mm"] == pytest.approx(2.0 * geometric / n, rel=1e-9)
+    assert m["iae_mm_s"] == pytest.approx(2.0 * geometric * TS, rel=1e-9)
+    assert m["itae_mm_s2"] == pytest.approx(2.0 * weighted * TS * TS, rel=1e-9)
+    sum_sq = (1 - q ** (2 * n)) / (1 - q * q)
+    assert m["rms_error_mm"] == pytest.approx(2.0 * math.sqrt(sum_sq / n), rel=1e-9)
+
+
+def test_settling_overshoot_and_steady_state():
+    """The error leaves the 0.5 mm band for good after TAU ln 4 = 0.139 s; the rod is 2 mm
+    beyond a 10 mm step (20 % overshoot); a 1e-12 m band is never reached in the window (the
+    error ends at 2 mm exp(-19.99) = 4.2e-12 m)."""
+    m = _metrics()
+    assert m["settled"] and m["settling_time_s"] == pytest.approx(0.139, abs=1e-12)
+    assert m["overshoot_percent"] == pytest.approx(20.0, rel=1e-12)
+    assert m["steady_state_error_mm"] == pytest.approx(
+        float(np.mean(ERROR[2000:])) * 1e3, rel=1e-12)
+    assert m["steady_state_error_mm"] < 1e-4
+    unsettled = _metrics(band=1e-12)
+    assert not unsettled["settled"] and unsettled["settling_time_s"] is None
+
+
+def test_control_effort_and_chattering():
+    m = _metrics()
+    assert m["control_effort_v"] == pytest.approx(1.0, rel=1e-12)
+    assert m["chattering_v"] == pytest.approx(2.0, rel=1e-12)
+
+
+def test_settling_time_edge_cases():
+    tau = np.arange(5) * TS
+    assert settling_time(np.zeros(5), tau, 0.1) == 0.0
+    assert settling_time(np.array([1.0, 0, 0, 0, 1.0]), tau, 0.1) == math.inf
+    assert settling_time(np.array([1.0, 1.0, 0, 0, 0]), tau, 0.1) == 2 * TS
+
+
+def test_pitch_error_of_a_rear_offset():
+    """A 1.6 mm rear-rod error on a 1.6 m spacing pitches the platform by atan(1e-3)."""
+    x_ref = np.full((len(T), 2), 0.4)
+    x = x_ref.copy()
+    x[:, 1] += 0.0016
+    m = platform_metrics(T, x, x_ref, 1.6, 0.0, 3.0)
+    assert m["max_abs_pitch_error_deg"] == pytest.approx(math.degrees(math.atan(1e-3)),
+                                                         rel=1e-9)
+    assert m["mean_abs_pitch_error_deg"] == pytest.approx(m["max_abs_pitch_error_deg"])
