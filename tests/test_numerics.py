@@ -108,8 +108,9 @@ def test_dopri5_adapts_to_a_stiff_plant():
     assert _max_errors(adaptive, ref)[0] <= 1e-7
     assert _max_errors(fixed, ref)[0] > 2e-7
     per_sample = lambda r: r.integration.evaluations / len(r.t)   # noqa: E731
-    assert per_sample(adaptive) > 1.2 * per_sample(nominal)
-    assert per_sample(nominal) < 10.0        # about one 7-stage step per sample when quiet
+    assert per_sample(adaptive) > per_sample(nominal)
+    assert adaptive.integration.accepted > 1.1 * len(adaptive.t)   # often several per sample
+    assert per_sample(nominal) < 7.0         # about one 6-evaluation step per sample
 
 
 def test_dopri5_tolerance_proportionality(open_loop_window):

@@ -163,13 +163,14 @@ def _warm() -> None:
 
 def _context(start_method: str | None):
     """``forkserver`` (fork-safe with the BLAS threads numpy starts; the server imports dtaas
-    once for all pools of this process) where available, else ``spawn``; or as asked."""
+    and loads the compiled loop once for all pools of this process, so its workers start
+    warm) where available, else ``spawn``; or as asked."""
     if start_method is None:
         methods = multiprocessing.get_all_start_methods()
         start_method = "forkserver" if "forkserver" in methods else "spawn"
     ctx = multiprocessing.get_context(start_method)
     if start_method == "forkserver":
-        ctx.set_forkserver_preload(["dtaas.batch"])
+        ctx.set_forkserver_preload(["dtaas._pool_preload"])
     return ctx
 
 

@@ -67,7 +67,7 @@ def cylinder_metrics(t: np.ndarray, x: np.ndarray, x_ref: np.ndarray, u: np.ndar
         "max_abs_error_mm": float(np.max(abs_e)) * 1e3,
         "rms_error_mm": rms(e) * 1e3,
         "iae_mm_s": float(np.sum(abs_e)) * dt * 1e3,            # integral of |e|
-        "itae_mm_s2": float(np.dot(tau, abs_e)) * dt * 1e3,     # of (t - t_start) |e|
+        "itae_mm_s2": float(np.sum(tau * abs_e)) * dt * 1e3,    # of (t - t_start) |e|
         "settling_time_s": None if math.isinf(ts) else ts,
         "settled": not math.isinf(ts),
         "settling_band_mm": band * 1e3,

@@ -42,7 +42,7 @@ def solve_ivp_loop(scenario: Scenario, controller: str = "asmc", *,
     g = gains.vector(controller, params)
     d = pack_design(params)
     kind = KINDS[controller]
-    atol = absolute_tolerances() if atol is None else atol
+    atol = absolute_tolerances(reference=True) if atol is None else atol
     st = np.zeros((2, N_CSTATE))
     y = inputs.y0.copy()
     out_y = np.empty((n, N_STATE))

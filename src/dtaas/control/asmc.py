@@ -27,7 +27,9 @@ def asmc_update(st, g, d, x, p1, p2, xr, vr, dt):
     e = x - xr
     s = e + g[G_K1] * st[S_INTEG]
     a_s = abs(s)
-    reach = g[G_EPS] * a_s ** g[G_ALPHA] * sat(s / g[G_PHI]) + g[G_K2] * a_s ** g[G_BETA] * s
+    pow_alpha = a_s ** g[G_ALPHA]
+    pow_beta = pow_alpha if g[G_BETA] == g[G_ALPHA] else a_s ** g[G_BETA]   # one pow if equal
+    reach = g[G_EPS] * pow_alpha * sat(s / g[G_PHI]) + g[G_K2] * pow_beta * s
     v_known = -drift_speed(p1, p2, d) + vr - g[G_K1] * e - g[G_K3] * s - reach
     # observer estimate at the current input; adaptation is frozen while the previous
     # sample's desired opening saturated the valve

@@ -51,7 +51,7 @@ def _tracking_lost(st, g, x, xr):
     return st[S_TRACK_COUNT] >= g[G_TRACK_SAMPLES]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def controller_step(kind, st, g, d, x, p1, p2, xr, vr, dt):
     """Measured x [m], p1, p2 [Pa]; reference xr [m], vr [m/s] -> saturated command [V]."""
     if not (math.isfinite(x) and math.isfinite(p1) and math.isfinite(p2)

@@ -56,25 +56,33 @@ def _remove(st, j, n):
 def rbf_step(st, g, z0, z1, z2, s, dt, adapt):
     """Estimate ``f1_hat`` [m/s] at input z, then grow, adapt, move and merge the network."""
     n = int(st[S_NODES])
-    # growth (resource allocation)
-    near, d2 = _nearest(st, n, z0, z1, z2)
-    if n < int(g[G_MAX_NODES]) and (n == 0 or (d2 > g[G_ADD_DIST] ** 2
-                                               and abs(s) > g[G_ADD_SURFACE])):
-        o = S_CENTRES + n * RBF_DIM
-        st[o], st[o + 1], st[o + 2] = z0, z1, z2
-        st[S_WEIGHTS + n] = 0.0
-        near = n
-        n += 1
-    # output and sigma-modified weight adaptation, one pass
     inv2b2 = 0.5 / (g[G_WIDTH] * g[G_WIDTH])
+    gamma_s, sigma = g[G_GAMMA] * s, g[G_SIGMA]
+    # one pass over the nodes: the nearest centre, the output and the weight adaptation
+    near = -1
+    d2_near = math.inf
     f_hat = 0.0
     for j in range(n):
-        q = _dist2(st, j, z0, z1, z2) * inv2b2
+        o = S_CENTRES + j * RBF_DIM
+        a, b, c = z0 - st[o], z1 - st[o + 1], z2 - st[o + 2]
+        d2 = a * a + b * b + c * c
+        if d2 < d2_near:
+            near = j
+            d2_near = d2
+        q = d2 * inv2b2
         h = math.exp(-q) if q < GAUSSIAN_CUTOFF else 0.0
         w = st[S_WEIGHTS + j]
         f_hat += w * h
         if adapt:
-            st[S_WEIGHTS + j] = w + dt * (g[G_GAMMA] * s * h - g[G_SIGMA] * w)
+            st[S_WEIGHTS + j] = w + dt * (gamma_s * h - sigma * w)
+    # growth (resource allocation): a zero-weight node at z, whose h is 1
+    if n < int(g[G_MAX_NODES]) and (n == 0 or (d2_near > g[G_ADD_DIST] ** 2
+                                               and abs(s) > g[G_ADD_SURFACE])):
+        o = S_CENTRES + n * RBF_DIM
+        st[o], st[o + 1], st[o + 2] = z0, z1, z2
+        st[S_WEIGHTS + n] = 0.0 + dt * gamma_s if adapt else 0.0
+        near = n
+        n += 1
     # the winning centre moves toward the sample
     o = S_CENTRES + near * RBF_DIM
     r = g[G_CENTRE_RATE]

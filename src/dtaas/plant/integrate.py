@@ -46,15 +46,24 @@ _ERR_FAC_MAX = (_SAFETY / _FAC_MAX) ** 5   # below it SAFETY err^-1/5 exceeds FA
 _JIT = dict(cache=True, error_model="numpy")
 
 
-def absolute_tolerances(scale: float = 1.0) -> np.ndarray:
-    """Per-state absolute tolerances: m, m/s, Pa, spool fraction, 1/s (times ``scale``)."""
+def absolute_tolerances(reference: bool = False) -> np.ndarray:
+    """Per-state absolute tolerances: position 1e-12 m, velocity 1e-10 m/s, pressures 1e-3 Pa,
+    spool 1e-9 (of full opening) and spool rate 1e-6 1/s.
+
+    ``reference=True`` tightens the spool entries 1000 times (1e-12, 1e-9 1/s), for the Radau
+    oracle of :mod:`dtaas.reference`. For dopri5 the looser spool entries cost no accuracy in
+    the rod positions (on every built-in scenario, and on drawn plants near their stability
+    limit) and save about a fifth of the steps on drawn plants (docs/performance.md); the
+    position, velocity and pressure entries do matter there, and stay tight.
+    """
+    spool, spool_rate = (1e-12, 1e-9) if reference else (1e-9, 1e-6)
     atol = np.empty(N_STATE)
     for i in range(2):
         o = i * N_CYL_STATE
         atol[o + X], atol[o + V] = 1e-12, 1e-10
         atol[o + P1] = atol[o + P2] = 1e-3
-        atol[o + XV], atol[o + XVD] = 1e-12, 1e-9
-    return atol * scale
+        atol[o + XV], atol[o + XVD] = spool, spool_rate
+    return atol
 
 
 @njit(**_JIT)
