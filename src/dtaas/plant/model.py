@@ -10,7 +10,7 @@ the Stribeck velocity, the mass matrix). It is not ``fastmath``: IEEE arithmetic
 but without the exception branches numba can drop the reference counting of the array
 arguments. The per-cylinder rates and the full derivative are inlined (numba IR) into the
 integrators of :mod:`.integrate`, so one step is a single function without calls other than
-libm's ``exp`` and ``tanh``, and what is constant over a sample is computed once per sample. The
+libm's ``exp``, and what is constant over a sample is computed once per sample. The
 shortcuts below (closed valve edges, saturated bulk modulus, friction at speed, no leak)
 return the same bits as the full expressions.
 """
@@ -34,7 +34,7 @@ _SQRT_2E = math.sqrt(2.0 * math.e)
 _LEAK_FADE = 1.0e5   # Pa: a disturbance leak fades out as the chamber nears tank pressure
 # exp(-38) = 3.1e-17 is below half an ulp of 1.0 (2^-54 = 5.6e-17): 1 - exp(-z) == 1.0 exactly
 _EXP_NEGLIGIBLE = 38.0
-_TANH_ONE = 22.0              # glibc's tanh returns exactly +-1.0 for |x| >= 22
+_TANH_ONE = 22.0   # tanh(x) below is exactly +-1.0 for |x| >= 22: exp(-44) < 2^-54
 _STRIBECK_NEGLIGIBLE = 60.0   # r^2 beyond which exp(-r^2) r < 7e-26
 
 _STUCK_VELOCITY_DECAY = 1.0e3   # 1/s: a stuck spool's velocity state decays in about 1 ms
@@ -99,10 +99,13 @@ def friction_force(v, k):
 
     ``sqrt(2e) (F_brk - F_C) exp(-r^2) r + F_C tanh(v / v_coul) + b v`` with ``r = v / v_st``
     and ``v_coul = v_st / (10 sqrt 2)`` (both divisions as products with the packed
-    reciprocals). At speed the first two terms are evaluated without ``exp``/``tanh`` where that gives the
-    same bits: ``tanh`` is exactly +-1.0 beyond 22 (glibc returns +-1 there), and once
-    ``r^2 > 60`` the Stribeck term is below 2e-19 F_C (for |F_brk - F_C| < 1e6 F_C), under
-    half an ulp of the Coulomb term (5.6e-17 F_C), so adding it changes nothing.
+    reciprocals). ``tanh |a|`` is computed as ``(1 - e) / (1 + e)`` with ``e = exp(-2 |a|)``:
+    one ``exp`` instead of glibc's ``tanh`` (its ``expm1`` costs twice as much), within 1e-16
+    of the force scale ``F_C`` everywhere (1 - e loses relative, not absolute, precision near
+    0). At speed the first two terms are evaluated without ``exp`` where that gives the same
+    bits: the ``tanh`` is exactly +-1.0 beyond 22, and once ``r^2 > 60`` the Stribeck term is
+    below 2e-19 F_C (for |F_brk - F_C| < 1e6 F_C), under half an ulp of the Coulomb term
+    (5.6e-17 F_C), so adding it changes nothing.
     """
     r = v * k[K_INV_VST]
     a = v * k[K_INV_VCOUL]
@@ -111,8 +114,9 @@ def friction_force(v, k):
         coulomb = fc
     elif a <= -_TANH_ONE:
         coulomb = -fc
-    else:
-        coulomb = fc * math.tanh(a)
+    else:                                   # tanh |a| = (1 - e) / (1 + e), e = exp(-2 |a|)
+        e = math.exp(-2.0 * abs(a))
+        coulomb = math.copysign(fc * ((1.0 - e) / (1.0 + e)), a)
     r2 = r * r
     if r2 > _STRIBECK_NEGLIGIBLE and abs(a) >= _TANH_ONE and abs(dfb) < 1.0e6 * fc:
         return coulomb + k[K_BV] * v
