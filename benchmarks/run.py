@@ -37,9 +37,9 @@ from dtaas.control.gains import load_gains
 from dtaas.control.kernel import controller_step
 from dtaas.control.layout import KINDS, N_STATE as N_CSTATE
 from dtaas.plant.layout import N_STATE
-from dtaas.plant.integrate import rk4_steps
+from dtaas.plant.integrate import INTEGRATORS, N_STATS, N_WORK, absolute_tolerances, advance
 from dtaas.reference import solve_ivp_loop
-from dtaas.simulate import prepare, run_prepared
+from dtaas.simulate import prepare, run_prepared, same_disturbances
 
 HERE = Path(__file__).resolve().parent
 SCENARIO = "target"
@@ -48,7 +48,7 @@ TARGETS = {   # figure: (comparison, threshold) from issue 3
     "single_run_s": ("<=", 0.060),
     "speedup_vs_python": (">=", 25.0),
     "speedup_vs_solve_ivp": (">=", 40.0),
-    "rk4_max_position_error_m": ("<=", 1e-7),
+    "compiled_max_position_error_m": ("<=", 1e-7),
     "solve_ivp_max_position_error_m": ("<=", 1e-7),
     "batch_runs_per_s": (">=", 50.0),
     "controller_update_python_us": ("<=", 10.0),
@@ -149,11 +149,15 @@ def pure_python(duration: float) -> dict:
 
 
 def integrator_comparison(params: Params, duration: float | None, repeat: int) -> dict:
-    """Compiled RK4 loop vs SciPy RK45 (rtol 1e-6) vs Radau (rtol 1e-9), noise off."""
+    """Compiled loop (dopri5, the default; and fixed RK4) vs SciPy RK45 (rtol 1e-6) vs Radau
+    (rtol 1e-9), noise off."""
     p = quiet(params)
+    p_rk4 = p.replace(simulation={"integrator": "rk4"})
     sc = shortened(SCENARIO, duration)
     simulate(sc, CONTROLLER, params=p)
-    t_rk4, res = clock(simulate, sc, CONTROLLER, params=p, repeat=repeat)
+    simulate(sc, CONTROLLER, params=p_rk4)
+    t_dopri5, res = clock(simulate, sc, CONTROLLER, params=p, repeat=repeat)
+    t_rk4, res_rk4 = clock(simulate, sc, CONTROLLER, params=p_rk4, repeat=repeat)
     t_rk45, rk45 = clock(solve_ivp_loop, sc, CONTROLLER, params=p, method="RK45", rtol=1e-6)
     t_radau, radau = clock(solve_ivp_loop, sc, CONTROLLER, params=p, method="Radau",
                            rtol=1e-9)
@@ -161,16 +165,24 @@ def integrator_comparison(params: Params, duration: float | None, repeat: int) -
     full = load_scenario(SCENARIO).duration
     scale = full / sc.duration
     return {"simulated_s": sc.duration, "extrapolated": scale != 1.0, "scale": scale,
-            "rk4": {**t_rk4, "max_position_error_m": float(np.max(np.abs(res.x - x_radau)))},
+            "dopri5": {**t_dopri5, "max_position_error_m":
+                       float(np.max(np.abs(res.x - x_radau))),
+                       "evaluations_per_sample": res.integration.evaluations / len(res.t)},
+            "rk4": {**t_rk4, "max_position_error_m":
+                    float(np.max(np.abs(res_rk4.x - x_radau)))},
             "rk45": {**t_rk45, "max_position_error_m":
                      float(np.max(np.abs(rk45["y"][:, [0, N_STATE // 2]] - x_radau)))},
             "radau": t_radau}
 
 
 def batch(params: Params, n_jobs: int, workers: int) -> dict:
+    """Two batches of ``n_jobs`` perturbed-plant runs: the first includes starting the pool's
+    fork server (once per process: imports and loading the compiled loop), the second runs on
+    the started server (new workers fork from it warm): the sustained throughput."""
     rng = np.random.default_rng(20240601)
     jobs = [Job(SCENARIO, CONTROLLER, perturbed_params(params, rng), "paper", i, params)
             for i in range(n_jobs)]
+    first, _ = clock(run_batch, jobs, workers)
     t, out = clock(run_batch, jobs, workers)
     errors = sum(r["error"] is not None for r in out)
     # CPU per job in this process: what the cores could do without a pool or other load
@@ -178,7 +190,8 @@ def batch(params: Params, n_jobs: int, workers: int) -> dict:
     t1, _ = clock(run_batch, sample, 1)
     cpu_per_job = t1["cpu_s"] / len(sample)
     return {**t, "jobs": n_jobs, "workers": workers, "errors": errors,
-            "runs_per_s": n_jobs / t["wall_s"], "cpu_per_job_s": cpu_per_job,
+            "runs_per_s": n_jobs / t["wall_s"], "first_batch": first,
+            "runs_per_s_first_batch": n_jobs / first["wall_s"], "cpu_per_job_s": cpu_per_job,
             "cpu_bound_runs_per_s": workers / cpu_per_job}
 
 
@@ -195,12 +208,14 @@ def _replay_kernels():
                                              v_ref[kk, i], ts)
 
     @njit(cache=False)
-    def plant(y0, u, dist, k, h, n, out):
+    def plant(method, y0, u, dist, k, ts, n_sub, rtol, atol, out, stats):
         y = y0.copy()
-        work = np.empty((5, N_STATE))
+        work = np.empty((N_WORK, N_STATE))
+        step = np.array([ts])
         for kk in range(u.shape[0]):
             out[kk] = y
-            rk4_steps(y, u[kk], dist[kk], k, h, n, work)
+            advance(method, y, u[kk], dist[kk], k, ts, n_sub, rtol, atol, step, work, stats,
+                    kk > 0 and same_disturbances(dist[kk], dist[kk - 1]))
 
     @njit(cache=False)
     def libm(n, x0):
@@ -222,8 +237,10 @@ def profile(params: Params, repeat: int) -> dict:
     d = pack_design(params)
     G, D = np.stack([g, g]), np.stack([d, d])
     kind = KINDS[CONTROLLER]
-    y, u, meas, _ = run_prepared(inputs, kind, G, D, params)
-    n, sub, ts = len(inputs.t), params.simulation.substeps, params.simulation.sample_time
+    y, u, meas, _, cost = run_prepared(inputs, kind, G, D, params)
+    settings = params.simulation
+    n, sub, ts = len(inputs.t), settings.substeps, settings.sample_time
+    method, atol = INTEGRATORS[settings.integrator], absolute_tolerances()
     loop, _ = clock(run_prepared, inputs, kind, G, D, params, repeat=repeat)
     u_out = np.empty((n, 2))
     controllers(kind, G, D, meas, inputs.x_ref, inputs.v_ref, ts, u_out)          # compile
@@ -231,10 +248,12 @@ def profile(params: Params, repeat: int) -> dict:
                       repeat=repeat)
     same_u = bool(np.array_equal(u_out[:-1], u[1:]))           # the replay is the loop's law
     y_out = np.empty_like(y)
-    plant(inputs.y0, u, inputs.dist, inputs.k, ts / sub, sub, y_out)
-    t_plant, _ = clock(plant, inputs.y0, u, inputs.dist, inputs.k, ts / sub, sub, y_out,
-                       repeat=repeat)
-    same_y = bool(np.array_equal(y_out, y))
+    stats = np.zeros(N_STATS, dtype=np.int64)
+    replay = (method, inputs.y0, u, inputs.dist, inputs.k, ts, sub, settings.rtol, atol, y_out,
+              stats)
+    plant(*replay)
+    same_y = bool(np.array_equal(y_out, y)) and int(stats[0]) == cost.evaluations
+    t_plant, _ = clock(plant, *replay, repeat=repeat)
     libm(10, 0.5)
     n_libm = 2_000_000
     t_libm, _ = clock(libm, n_libm, 0.5, repeat=3)
@@ -245,9 +264,11 @@ def profile(params: Params, repeat: int) -> dict:
     t_prepare, _ = clock(prepare, sc, params, repeat=repeat)
     cpu = lambda t: t["cpu_s"]                                   # noqa: E731
     other = cpu(loop) - cpu(t_plant) - cpu(t_ctrl)
-    rhs_calls = n * sub * 4
+    rhs_calls = cost.evaluations
     return {
-        "samples": n, "substeps": sub, "rhs_calls": rhs_calls,
+        "samples": n, "integrator": settings.integrator, "rtol": settings.rtol,
+        "rhs_calls": rhs_calls,
+        "steps": cost.accepted, "rejected_steps": cost.rejected,
         "loop": loop, "plant_replay": t_plant, "controller_replay": t_ctrl,
         "replays_match_the_loop": same_u and same_y,
         "fraction_plant": cpu(t_plant) / cpu(loop),
@@ -329,9 +350,11 @@ def table(results: dict) -> str:
         ("speedup vs pure Python [x]", "speedup_vs_python", "speedup_vs_python_cpu"),
         ("solve_ivp RK45 rtol 1e-6 [s]", "solve_ivp_s", "solve_ivp_cpu_s"),
         ("speedup vs solve_ivp [x]", "speedup_vs_solve_ivp", "speedup_vs_solve_ivp_cpu"),
-        ("max |x - x_Radau|, compiled RK4 [m]", "rk4_max_position_error_m", None),
+        ("max |x - x_Radau|, compiled dopri5 [m]", "compiled_max_position_error_m", None),
+        ("max |x - x_Radau|, compiled RK4 x5 [m]", "rk4_max_position_error_m", None),
         ("max |x - x_Radau|, RK45 [m]", "solve_ivp_max_position_error_m", None),
         ("batch, perturbed plants [runs/s]", "batch_runs_per_s", None),
+        ("  first batch, with the pool start", "batch_runs_per_s_first_batch", None),
         ("  cores / CPU per run [runs/s]", "batch_runs_per_s_cpu_bound", None),
         ("ASMC update, Python API [us]", "controller_update_python_us",
          "controller_update_python_cpu_us"),
@@ -369,8 +392,8 @@ def main(argv=None) -> int:
     repeat = 3 if quick else 7
     info = machine()
     print(f"dtaas {dtaas.__version__}, {info['cpu_model']}, {info['nproc']} CPUs, "
-          f"load {info['load_average_start'][0]:.2f}; substeps {params.simulation.substeps}",
-          flush=True)
+          f"load {info['load_average_start'][0]:.2f}; {params.simulation.integrator} "
+          f"rtol {params.simulation.rtol:g}", flush=True)
     raw = {}
     print("single run ...", flush=True)
     raw["single_run"] = single_run(params, repeat)
@@ -389,10 +412,10 @@ def main(argv=None) -> int:
     raw["start"] = start_times(1 if quick else 3)
 
     s, pp, ig = raw["single_run"]["simulate"], raw["pure_python"], raw["integrators"]
-    rk4, rk45 = ig["rk4"], ig["rk45"]
+    dopri5, rk4, rk45 = ig["dopri5"], ig["rk4"], ig["rk45"]
     results = {
         "scenario": SCENARIO, "controller": CONTROLLER, "quick": quick,
-        "substeps": params.simulation.substeps,
+        "integrator": params.simulation.integrator, "rtol": params.simulation.rtol,
         "single_run_s": s["wall_s"], "single_run_cpu_s": s["cpu_s"],
         "single_run_kernel_s": raw["single_run"]["kernel"]["wall_s"],
         "single_run_kernel_cpu_s": raw["single_run"]["kernel"]["cpu_s"],
@@ -405,13 +428,17 @@ def main(argv=None) -> int:
         "solve_ivp_s": rk45["wall_s"] * ig["scale"],
         "solve_ivp_cpu_s": rk45["cpu_s"] * ig["scale"],
         "solve_ivp_extrapolated": ig["extrapolated"],
-        "speedup_vs_solve_ivp": rk45["wall_s"] / rk4["wall_s"],
-        "speedup_vs_solve_ivp_cpu": rk45["cpu_s"] / rk4["cpu_s"],
+        "speedup_vs_solve_ivp": rk45["wall_s"] / dopri5["wall_s"],
+        "speedup_vs_solve_ivp_cpu": rk45["cpu_s"] / dopri5["cpu_s"],
+        "rk4_s": rk4["wall_s"] * ig["scale"],
         "radau_s": ig["radau"]["wall_s"] * ig["scale"],
         "accuracy_simulated_s": ig["simulated_s"],
+        "compiled_max_position_error_m": dopri5["max_position_error_m"],
+        "evaluations_per_sample": dopri5["evaluations_per_sample"],
         "rk4_max_position_error_m": rk4["max_position_error_m"],
         "solve_ivp_max_position_error_m": rk45["max_position_error_m"],
         "batch_runs_per_s": raw["batch"]["runs_per_s"],
+        "batch_runs_per_s_first_batch": raw["batch"]["runs_per_s_first_batch"],
         "batch_jobs": raw["batch"]["jobs"], "batch_workers": raw["batch"]["workers"],
         "batch_cpu_per_run_s": raw["batch"]["cpu_per_job_s"],
         "batch_runs_per_s_cpu_bound": raw["batch"]["cpu_bound_runs_per_s"],

@@ -34,7 +34,7 @@ N_DIAG = 4   # surface [m], disturbance estimate [m/s], node count, fault code
 
 
 @njit(cache=True, error_model="numpy")
-def _same(a, b):
+def same_disturbances(a, b):
     """Two (2, N_DIST) disturbance rows are equal, entry by entry."""
     for i in range(a.shape[0]):
         for j in range(a.shape[1]):
@@ -76,7 +76,7 @@ def closed_loop(kind, gains, design, k, sn, y0, x_ref, v_ref, dist, noise_x, noi
             u_held[0], u_held[1] = u_new[0], u_new[1]
         out_y[kk] = y
         out_u[kk, 0], out_u[kk, 1] = u_held[0], u_held[1]
-        same_dist = kk > 0 and _same(dist[kk], dist[kk - 1])
+        same_dist = kk > 0 and same_disturbances(dist[kk], dist[kk - 1])
         if not advance(method, y, u_held, dist[kk], k, ts, n_sub, rtol, atol, step, work,
                        stats, same_dist):
             return kk
