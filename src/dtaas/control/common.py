@@ -34,12 +34,14 @@ def dead_zone_inverse(xv_d, u_vr, u_vs, k_vr, k_vs, width):
 
     ``xv_d`` is the desired spool opening [fraction of full]. Returns the command [V]
     ``(xv_d/k_vs + u_vs) chi + (xv_d/k_vr + u_vr) (1 - chi)`` with
-    ``chi = (1 + tanh(xv_d / (k_vs width))) / 2``; ``width`` [V] is the smoothing band. With
-    ``width = 0`` (or below 1e-12 of full opening) chi is the paper's hard switch (eq. 13).
+    ``chi = (1 + tanh(xv_d / (k_vs width))) / 2``, computed as the equal logistic
+    ``1 / (1 + exp(-2 xv_d / (k_vs width)))`` (one ``exp``, exact 0 and 1 in the tails);
+    ``width`` [V] is the smoothing band. With ``width = 0`` (or below 1e-12 of full opening)
+    chi is the paper's hard switch (eq. 13).
     """
     band = k_vs * width
     if band > 1e-12:
-        chi = 0.5 * (1.0 + math.tanh(xv_d / band))
+        chi = 1.0 / (1.0 + math.exp(-2.0 * xv_d / band))
     else:
         chi = 1.0 if xv_d >= 0.0 else 0.0
     return (xv_d / k_vs + u_vs) * chi + (xv_d / k_vr + u_vr) * (1.0 - chi)
