@@ -19,7 +19,8 @@ from .errors import SimulationError
 from .params import Params
 from .plant.equilibrium import equilibrium_state
 from .plant.layout import N_STATE, pack
-from .plant.integrate import INTEGRATORS, N_STATS, N_WORK, absolute_tolerances, advance
+from .plant.integrate import (INTEGRATORS, N_STATS, N_WORK, absolute_tolerances, advance,
+                              failure_message)
 from .plant.sensors import draw_noise, measure_cylinders, pack_sensors
 from .scenario import Scenario
 
@@ -75,9 +76,7 @@ class HydraulicPlant:
                        np.asarray(commands, dtype=np.float64), disturbance, self._k,
                        self.sample_time, sim.substeps, sim.rtol, self._atol, self._step,
                        self._work, self.integration, False):
-            raise SimulationError(f"the plant could not be integrated past sample "
-                                  f"{self._k_sample} ({sim.integrator}); check the plant "
-                                  f"parameters")
+            raise SimulationError(failure_message(f"sample {self._k_sample}", sim.integrator))
         self._k_sample += 1
 
 

@@ -24,8 +24,8 @@ from .control.layout import N_STATE as N_CSTATE
 from .errors import SimulationError
 from .params import Params
 from .plant.equilibrium import equilibrium_state
-from .plant.integrate import (INTEGRATORS, MIN_STEP_FRACTION, N_STATS, N_WORK,
-                              absolute_tolerances, advance)
+from .plant.integrate import (INTEGRATORS, N_STATS, N_WORK, absolute_tolerances, advance,
+                              failure_message)
 from .plant.layout import N_CYL_STATE, N_STATE, P1, P2, V, X, XV, pack
 from .plant.sensors import draw_noise, measure_cylinders, pack_sensors
 from .scenario import Scenario
@@ -175,10 +175,7 @@ def run_prepared(inputs: LoopInputs, kind: int, gains: np.ndarray, design: np.nd
                        params.sensors.computation_delay, out_y, out_u, out_meas, out_diag,
                        stats)
     if done < n:
-        raise SimulationError(
-            f"the plant could not be integrated past t = {inputs.t[done]:.4f} s "
-            f"({sim.integrator}): its state became non-finite or too stiff to step "
-            f"(step below {MIN_STEP_FRACTION:g} Ts); check the plant parameters")
+        raise SimulationError(failure_message(f"t = {inputs.t[done]:.4f} s", sim.integrator))
     return out_y, out_u, out_meas, out_diag, IntegrationStats(*(int(c) for c in stats))
 
 

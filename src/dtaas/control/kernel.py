@@ -1,9 +1,9 @@
 """One controller sample with its safety guard: the only entry point the loops call.
 
 A non-finite, out-of-range or stale measurement, a reference outside the stroke, or a
-tracking error that stays large without decreasing (a stuck valve) puts the valve in its safe state (0 V:
-closed centre, holding position), sets the fault flag and leaves the law's state untouched,
-so that the controller resumes from where it was when good data return.
+tracking error that stays large without decreasing (a stuck valve) puts the valve in its
+safe state (0 V: closed centre, holding position), sets the fault flag and leaves the law's
+state untouched, so that the controller resumes from where it was when good data return.
 """
 
 from __future__ import annotations

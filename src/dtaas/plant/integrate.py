@@ -66,6 +66,13 @@ def absolute_tolerances(reference: bool = False) -> np.ndarray:
     return atol
 
 
+def failure_message(where: str, integrator: str) -> str:
+    """The one-line error of a plant that :func:`advance` could not take ``where``."""
+    return (f"the plant could not be integrated past {where} ({integrator}): its state became "
+            f"non-finite or too stiff to step (step below {MIN_STEP_FRACTION:g} Ts); check "
+            f"the plant parameters")
+
+
 @njit(**_JIT)
 def rk4_steps(y, u, dist, k, h, n, work):
     """Advance ``y`` in place by ``n`` classical RK4 steps of ``h`` [s] with held inputs.

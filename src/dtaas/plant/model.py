@@ -23,11 +23,11 @@ import numpy as np
 from numba import njit
 
 from .layout import (D_CMD_OFFSET, D_FORCE, D_LEAK, D_LEAK_SCALE, D_SPOOL_OFFSET,
-                     D_SPOOL_STUCK, D_SUPPLY_DROP, K_A1, K_A2, K_BETA,
-                     K_BMIN, K_BV, K_CE, K_CI, K_CNULL, K_CSTOP, K_FBRK, K_FC, K_G1, K_G2,
-                     K_KFLOW, K_KRELIEF, K_KSTOP, K_KVR, K_KVS, K_L, K_M, K_IM11, K_IM12, K_IM22, K_INV_VCOUL, K_INV_VST,
-                     K_PAIR, K_PCAV, K_PCR, K_PRELIEF, K_PS, K_PT, K_RELIEF_W, K_ULIM, K_UVR,
-                     K_UVS, K_V01, K_V02, K_WV, K_ZV, N_CYL_STATE, N_DIST, N_STATE, P1,
+                     D_SPOOL_STUCK, D_SUPPLY_DROP, K_A1, K_A2, K_BETA, K_BMIN, K_BV, K_CE,
+                     K_CI, K_CNULL, K_CSTOP, K_FBRK, K_FC, K_G1, K_G2, K_IM11, K_IM12, K_IM22,
+                     K_INV_VCOUL, K_INV_VST, K_KFLOW, K_KRELIEF, K_KSTOP, K_KVR, K_KVS, K_L,
+                     K_M, K_PAIR, K_PCAV, K_PCR, K_PRELIEF, K_PS, K_PT, K_RELIEF_W, K_ULIM,
+                     K_UVR, K_UVS, K_V01, K_V02, K_WV, K_ZV, N_CYL_STATE, N_DIST, N_STATE, P1,
                      P2, V, X, XV, XVD)
 
 _SQRT_2E = math.sqrt(2.0 * math.e)
