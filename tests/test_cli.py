@@ -133,3 +133,14 @@ def test_failed_integration_is_one_line_exit_code_1_and_writes_nothing(tmp_path,
     errors = [line for line in capsys.readouterr().err.splitlines() if "error" in line]
     assert len(errors) == 1 and "could not be integrated past t = 0.0050 s" in errors[0]
     assert list(out.iterdir()) == []
+
+
+def test_a_first_run_says_it_is_compiling(tmp_path, capsys, monkeypatch):
+    """With no compiled loop in the cache, a simulating command says so before the 20-30 s
+    compile; listing the scenarios does not."""
+    import dtaas.cli
+    monkeypatch.setattr(dtaas.cli, "loop_is_compiled", lambda: False)
+    assert main(["scenarios"]) == 0
+    assert "compiling" not in capsys.readouterr().err
+    assert main(["run", "step", "--controller", "pid", "--out", str(tmp_path / "r")]) == 0
+    assert "compiling the simulator once" in capsys.readouterr().err.splitlines()[0]

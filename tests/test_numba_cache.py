@@ -28,3 +28,14 @@ def test_a_cache_folder_set_by_the_user_is_respected(tmp_path):
                           "print(c.CACHE_DIR)"], env=env, capture_output=True, text=True,
                          check=True).stdout.strip()
     assert out == str(tmp_path)
+
+
+def test_loop_is_compiled_looks_for_the_closed_loop_in_the_cache(tmp_path):
+    from dtaas._numba_cache import loop_is_compiled
+    assert not loop_is_compiled(tmp_path / "missing")
+    assert not loop_is_compiled(tmp_path)
+    (tmp_path / "dtaas_abc").mkdir()
+    (tmp_path / "dtaas_abc" / "simulate.same_disturbances-36.py311.nbi").write_bytes(b"")
+    assert not loop_is_compiled(tmp_path)
+    (tmp_path / "dtaas_abc" / "simulate.closed_loop-46.py311.nbi").write_bytes(b"")
+    assert loop_is_compiled(tmp_path)

@@ -15,6 +15,13 @@ import sys
 from pathlib import Path
 
 
+def loop_is_compiled(cache_dir: str | os.PathLike | None = None) -> bool:
+    """Whether the compile cache (default: ``NUMBA_CACHE_DIR``) holds the closed loop, so
+    that a first run will not spend its 20-30 s compiling it."""
+    folder = Path(cache_dir or os.environ.get("NUMBA_CACHE_DIR", ""))
+    return folder.is_dir() and any(folder.rglob("simulate.closed_loop-*.nbi"))
+
+
 def configure() -> None:
     if "NUMBA_CACHE_DIR" in os.environ:
         return

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import click
 
+from ._numba_cache import loop_is_compiled
 from .control.gains import load_gains
 from .errors import InputError, SimulationError
 from .experiment import (CONTROLLERS, OutputFolder, comparison_table, metrics_document,
@@ -46,8 +47,11 @@ def common_options(f):
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="dtaas")
-def cli() -> None:
+@click.pass_context
+def cli(ctx: click.Context) -> None:
     """Simulate and control the drilling-tool attitude adjustment system (PID, SMC, ASMC)."""
+    if ctx.invoked_subcommand != "scenarios" and not loop_is_compiled():
+        _progress("compiling the simulator once for this installation (20-30 s) ...")
 
 
 @cli.command()
