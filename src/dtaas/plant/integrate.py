@@ -11,8 +11,8 @@ a constant cost per sample, as on a real-time target.
 
 The tolerances bound each step's local error per state ``j``:
 ``|err_j| <= atol_j + rtol max(|y_j|, |y_j_new|)`` in the root-mean-square sense (as SciPy).
-The absolute parts (:func:`absolute_tolerances`) are far below what the sensors resolve, so
-``rtol`` decides.
+The absolute parts (:func:`absolute_tolerances`) are far below what the sensors resolve; they
+decide for states near zero, above all the velocity of a rod at rest, and ``rtol`` elsewhere.
 """
 
 from __future__ import annotations
@@ -109,8 +109,9 @@ def dopri5_sample(y, u, dist, k, ts, rtol, atol, step, work, stats, only_command
     call continues the previous one with the same disturbances: only the spool entries of
     ``work[0]`` are refreshed for the new command (the same bits as a full evaluation, one
     evaluation saved per sample).
-    Returns False (``y`` unchanged since the last accepted step) if the step size falls below
-    ``MIN_STEP_FRACTION * ts``: the plant is not integrable as given (non-finite states).
+    Returns False if the step size falls below ``MIN_STEP_FRACTION * ts`` (``y`` then holds
+    the state after one last such step): the plant is not integrable as given (non-finite
+    states).
     """
     k1, k2, k3, k4, k5, k6, k7, ys = (work[0], work[1], work[2], work[3], work[4], work[5],
                                       work[6], work[7])
