@@ -32,16 +32,6 @@ def _dist2(st, j, z0, z1, z2):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _nearest(st, n, z0, z1, z2):
-    best, best_d2 = -1, math.inf
-    for j in range(n):
-        d2 = _dist2(st, j, z0, z1, z2)
-        if d2 < best_d2:
-            best, best_d2 = j, d2
-    return best, best_d2
-
-
-@njit(cache=True, error_model="numpy", inline="always")
 def _remove(st, j, n):
     """Delete node j by moving the last node (n - 1) into its place."""
     last = n - 1
@@ -63,9 +53,7 @@ def rbf_step(st, g, z0, z1, z2, s, dt, adapt):
     d2_near = math.inf
     f_hat = 0.0
     for j in range(n):
-        o = S_CENTRES + j * RBF_DIM
-        a, b, c = z0 - st[o], z1 - st[o + 1], z2 - st[o + 2]
-        d2 = a * a + b * b + c * c
+        d2 = _dist2(st, j, z0, z1, z2)
         if d2 < d2_near:
             near = j
             d2_near = d2
