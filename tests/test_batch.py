@@ -5,6 +5,8 @@ Monte Carlo parameter draws stay within the ranges of model.md sec. 4."""
 from __future__ import annotations
 
 import dataclasses
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -129,3 +131,29 @@ def test_a_scenario_by_name_by_file_or_as_object_gives_the_same_run(tmp_path):
     assert all(r["error"] is None for r in out)
     assert out[0]["metrics"] == out[1]["metrics"] == out[2]["metrics"]
     assert out[3]["metrics"] != out[0]["metrics"]          # another noise seed
+
+
+_PAGE_FAULTS_OF_THREE_RUNS = """
+import resource, sys
+from dtaas.batch import Job, _reuse_freed_memory, run_job
+took = _reuse_freed_memory() if sys.argv[1] == "reuse" else None
+run_job(Job("target", "asmc"))          # the first run: its pages are new anyway
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(3):
+    run_job(Job("target", "asmc"))
+print(took, resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
+def test_workers_reuse_freed_memory_instead_of_faulting_in_new_pages():
+    """A worker's next run reuses the freed arrays of the last: with glibc's default the
+    12 MB of a 25 s run come back as fresh pages, about 2000 page faults per run."""
+    def faults(mode: str) -> tuple[str, int]:
+        out = subprocess.run([sys.executable, "-c", _PAGE_FAULTS_OF_THREE_RUNS, mode],
+                             check=True, capture_output=True, text=True).stdout.split()
+        return out[0], int(out[1])
+    took, reused = faults("reuse")
+    _, fresh = faults("default")
+    assert took == "True"
+    assert fresh > 3 * 1000 and reused < fresh / 5

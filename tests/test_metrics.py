@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from dtaas.metrics import cylinder_metrics, platform_metrics, settling_time, window_slice
+from dtaas.metrics import cylinder_metrics, platform_metrics, window_slice
 
 TS = 1.0e-3
 T = np.arange(3000) * TS                       # 0 .. 2.999 s
@@ -64,11 +64,23 @@ def test_control_effort_and_chattering():
     assert m["chattering_v"] == pytest.approx(2.0, rel=1e-12)
 
 
+def _settling(error: np.ndarray) -> float | None:
+    t = np.arange(len(error)) * TS
+    zero = np.zeros(len(error))
+    return cylinder_metrics(t, error, zero, zero, 0.0, 1.0, 0.1, 0.0)["settling_time_s"]
+
+
 def test_settling_time_edge_cases():
-    tau = np.arange(5) * TS
-    assert settling_time(np.zeros(5), tau, 0.1) == 0.0
-    assert settling_time(np.array([1.0, 0, 0, 0, 1.0]), tau, 0.1) == math.inf
-    assert settling_time(np.array([1.0, 1.0, 0, 0, 0]), tau, 0.1) == 2 * TS
+    """Inside the band from the start: 0; outside at the last sample: never settled; else the
+    time of the first sample of the final stay inside."""
+    assert _settling(np.zeros(5)) == 0.0
+    assert _settling(np.array([1.0, 0, 0, 0, 1.0])) is None
+    assert _settling(np.array([1.0, 1.0, 0, 0, 0])) == 2 * TS
+
+
+def test_a_window_without_samples_is_an_error():
+    with pytest.raises(ValueError, match="holds no sample time"):
+        window_slice(T, 1.0001, 1.0005)
 
 
 def test_pitch_error_of_a_rear_offset():

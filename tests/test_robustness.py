@@ -3,9 +3,11 @@
 import json
 
 import numpy as np
+import pytest
 
 from dtaas import Params, load_gains, load_scenario, simulate
 from dtaas.cli import main
+from dtaas.metrics import result_metrics
 from dtaas.robustness import draw_plants, robustness_study
 
 P = Params()
@@ -28,8 +30,10 @@ def test_every_controller_meets_the_same_plant_and_noise_and_the_nominal_design_
     assert plants[0] != plants[1]                             # the draws differ per run
     for c in ("pid", "asmc"):
         direct = simulate(sc, c, params=plants[1], design_params=P, seed=3 + 1)
-        err = np.mean(np.abs(direct.error[direct.t >= 1.0, 0])) * 1e3
-        assert study["values"][c]["front"][1] == err
+        value = study["values"][c]["front"][1]
+        assert value == result_metrics(direct)["front"]["mean_abs_error_mm"]   # the same run
+        err = np.mean(np.abs(direct.error[direct.t >= 1.0, 0])) * 1e3   # numpy's summation
+        assert value == pytest.approx(err, rel=1e-12)
     shares = [study["summary"][c]["front"]["best_share"] for c in ("pid", "asmc")]
     assert sum(shares) == 1.0
 

@@ -19,6 +19,7 @@ of model.md sec. 4.
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 import functools
 import multiprocessing
@@ -161,6 +162,25 @@ def _warm() -> None:
     simulate(dataclasses.replace(sc, duration=0.02), "asmc")
 
 
+# glibc's malloc hands large freed blocks back to the system, so each run's arrays (about
+# 12 MB for a 25 s run) would come back as fresh pages: 2100 page faults and 1.7 ms per run.
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3        # mallopt parameters (glibc malloc.h)
+MMAP_THRESHOLD = 32 << 20       # B: blocks below it come from the reusable heap (glibc's max)
+TRIM_THRESHOLD = 256 << 20      # B: free heap kept by a worker before it is handed back
+
+
+def _reuse_freed_memory() -> bool:
+    """Worker initializer: keep freed memory for the next run (glibc; elsewhere nothing).
+
+    Returns whether the allocator took the setting."""
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):          # not glibc (macOS, Windows)
+        return False
+    return bool(mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD)
+                and mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD))
+
+
 def _context(start_method: str | None):
     """``forkserver`` (fork-safe with the BLAS threads numpy starts; the server imports dtaas
     and loads the compiled loop once for all pools of this process, so its workers start
@@ -215,7 +235,8 @@ def run_batch(jobs: Iterable[Job | Sequence[Any]], workers: int | None = None, *
         pool = None
     else:
         _warm()                     # fill the compile cache once, before the workers read it
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=_context(start_method))
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=_context(start_method),
+                                   initializer=_reuse_freed_memory)
         stream = pool.map(_run_chunk, chunks, [arrays] * len(chunks))
     try:
         for part in stream:

@@ -7,87 +7,120 @@ units of the paper's tables, under keys that name their unit.
 from __future__ import annotations
 
 import math
+
 import numpy as np
+from numba import njit
 
 from .control.design import full_opening_speed, pack_design
-from .kinematics import pitch_angle
 from .plant.layout import CYLINDERS, D_LEAK, D_SPOOL_OFFSET
 from .scenario import Window
 
 
-def rms(e: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(e * e)))
-
-
-def settling_time(e: np.ndarray, tau: np.ndarray, band: float) -> float:
-    """Time from the window start until |e| enters the band and stays; inf if it never does."""
-    outside = np.nonzero(np.abs(e) > band)[0]
-    if outside.size == 0:
-        return 0.0
-    last = outside[-1]
-    if last == len(e) - 1:
-        return math.inf
-    return float(tau[last + 1])
-
-
-def overshoot_percent(x: np.ndarray, x_final: float, step: float) -> float:
-    """Largest excursion beyond the final reference, in % of the step size (0 if none)."""
-    if step == 0.0:
-        return math.nan
-    beyond = np.max(np.sign(step) * (x - x_final))
-    return float(max(beyond, 0.0) / abs(step) * 100.0)
-
-
-def chattering(u: np.ndarray) -> float:
-    """Mean |u[k] - u[k-1]| per sample [V]."""
-    return float(np.mean(np.abs(np.diff(u)))) if len(u) > 1 else 0.0
-
-
 def window_slice(t: np.ndarray, start: float, stop: float) -> slice:
     """The samples ``start <= t < stop`` of the sorted sample times (1e-12 s tolerance)."""
-    return slice(int(np.searchsorted(t, start - 1e-12, side="left")),
-                 int(np.searchsorted(t, stop - 1e-12, side="left")))
+    m = slice(int(np.searchsorted(t, start - 1e-12, side="left")),
+              int(np.searchsorted(t, stop - 1e-12, side="left")))
+    if m.stop <= m.start:
+        raise ValueError(f"the window {start:g} .. {stop:g} s holds no sample time")
+    return m
+
+
+@njit(cache=True, error_model="numpy")
+def _cylinder_sums(t, x, x_ref, u, lo, hi, band, final, direction, lo_last):
+    """One pass over the samples ``lo <= k < hi`` of ``e = x - x_ref``: sum |e|, max |e|,
+    sum e^2, sum (t - t_lo) |e|, the last sample outside the band (-1: none), the largest
+    ``direction (x - final)``, sum e from ``lo_last`` on, sum u^2, sum |u[k] - u[k-1]|."""
+    sum_abs = max_abs = sum_sq = sum_tau_abs = sum_e_last = sum_u2 = sum_du = 0.0
+    beyond = -math.inf
+    last_out = -1
+    for k in range(lo, hi):
+        e = x[k] - x_ref[k]
+        a = abs(e)
+        sum_abs += a
+        max_abs = max(max_abs, a)
+        sum_sq += e * e
+        sum_tau_abs += (t[k] - t[lo]) * a
+        if a > band:
+            last_out = k
+        if k >= lo_last:
+            sum_e_last += e
+        beyond = max(beyond, direction * (x[k] - final))
+        sum_u2 += u[k] * u[k]
+        if k > lo:
+            sum_du += abs(u[k] - u[k - 1])
+    return (sum_abs, max_abs, sum_sq, sum_tau_abs, last_out, beyond, sum_e_last, sum_u2,
+            sum_du)
 
 
 def cylinder_metrics(t: np.ndarray, x: np.ndarray, x_ref: np.ndarray, u: np.ndarray,
                      start: float, stop: float, band: float, x_ref_before: float) -> dict:
-    """All metrics of one cylinder over ``start <= t < stop``; mm, s, %, V."""
+    """All metrics of one cylinder over ``start <= t < stop``; mm, s, %, V.
+
+    Settling time: from the window start until |e| enters the band and stays (None if it is
+    still outside at the window's end); overshoot: the largest excursion beyond the final
+    reference in % of the step (None without a step); steady-state error: the mean error
+    over the window's last second; chattering: mean |u[k] - u[k-1]| per sample.
+    """
     m = window_slice(t, start, stop)
-    tw, xw, uw = t[m], x[m], u[m]
-    e = xw - x_ref[m]
-    abs_e = np.abs(e)
-    dt = float(t[1] - t[0])
-    tau = tw - tw[0]
-    last_second = tw >= tw[-1] - 1.0 + 1e-12
-    final = float(x_ref[m][-1])
+    n = m.stop - m.start
+    final = float(x_ref[m.stop - 1])
     step = final - x_ref_before
-    ts = settling_time(e, tau, band)
+    lo_last = max(int(np.searchsorted(t, t[m.stop - 1] - 1.0 + 1e-12, side="left")), m.start)
+    (sum_abs, max_abs, sum_sq, sum_tau_abs, last_out, beyond, sum_e_last, sum_u2,
+     sum_du) = _cylinder_sums(t, x, x_ref, u, m.start, m.stop, band, final,
+                              1.0 if step >= 0.0 else -1.0, lo_last)
+    dt = float(t[1] - t[0])
+    if last_out < 0:
+        settling = 0.0
+    elif last_out == m.stop - 1:
+        settling = None
+    else:
+        settling = float(t[last_out + 1] - t[m.start])
     return {
-        "mean_abs_error_mm": float(np.mean(abs_e)) * 1e3,
-        "max_abs_error_mm": float(np.max(abs_e)) * 1e3,
-        "rms_error_mm": rms(e) * 1e3,
-        "iae_mm_s": float(np.sum(abs_e)) * dt * 1e3,            # integral of |e|
-        "itae_mm_s2": float(np.sum(tau * abs_e)) * dt * 1e3,    # of (t - t_start) |e|
-        "settling_time_s": None if math.isinf(ts) else ts,
-        "settled": not math.isinf(ts),
+        "mean_abs_error_mm": sum_abs / n * 1e3,
+        "max_abs_error_mm": max_abs * 1e3,
+        "rms_error_mm": math.sqrt(sum_sq / n) * 1e3,
+        "iae_mm_s": sum_abs * dt * 1e3,                   # integral of |e|
+        "itae_mm_s2": sum_tau_abs * dt * 1e3,             # of (t - t_start) |e|
+        "settling_time_s": settling,
+        "settled": settling is not None,
         "settling_band_mm": band * 1e3,
         "overshoot_percent": (None if abs(step) < 1e-9
-                              else overshoot_percent(xw, final, step)),
-        "steady_state_error_mm": float(np.mean(e[last_second])) * 1e3,
-        "control_effort_v": rms(uw),
-        "chattering_v": chattering(uw),
+                              else max(beyond, 0.0) / abs(step) * 100.0),
+        "steady_state_error_mm": sum_e_last / (m.stop - lo_last) * 1e3,
+        "control_effort_v": math.sqrt(sum_u2 / n),
+        "chattering_v": sum_du / (n - 1) if n > 1 else 0.0,
     }
+
+
+@njit(cache=True, error_model="numpy")
+def _pitch_error_extremes(x, x_ref, spacing, lo, hi):
+    """Mean and max of |theta - theta_ref| [rad] (paper eq. 1) over ``lo <= k < hi``.
+
+    ``arctan a - arctan b = arctan((a - b) / (1 + a b))`` for ``a b > -1`` (pitch angles
+    under 45 degrees of opposite sign): one ``atan`` per sample, and no cancellation when
+    the two angles are close.
+    """
+    total = largest = 0.0
+    for k in range(lo, hi):
+        a = (x[k, 0] - x[k, 1]) / spacing
+        b = (x_ref[k, 0] - x_ref[k, 1]) / spacing
+        if a * b > -1.0:
+            err = abs(math.atan((a - b) / (1.0 + a * b)))
+        else:
+            err = abs(math.atan(a) - math.atan(b))
+        total += err
+        largest = max(largest, err)
+    return total / (hi - lo), largest
 
 
 def platform_metrics(t: np.ndarray, x: np.ndarray, x_ref: np.ndarray, spacing: float,
                      start: float, stop: float) -> dict:
     """Pitch-angle error ``theta - theta_ref`` (paper eq. 1) [deg] over the window."""
     m = window_slice(t, start, stop)
-    err = np.degrees(pitch_angle(x[m, 0], x[m, 1], spacing)
-                     - pitch_angle(x_ref[m, 0], x_ref[m, 1], spacing))
-    abs_err = np.abs(err)
-    return {"mean_abs_pitch_error_deg": float(np.mean(abs_err)),
-            "max_abs_pitch_error_deg": float(np.max(abs_err))}
+    mean, largest = _pitch_error_extremes(x, x_ref, spacing, m.start, m.stop)
+    return {"mean_abs_pitch_error_deg": math.degrees(mean),
+            "max_abs_pitch_error_deg": math.degrees(largest)}
 
 
 def window_metrics(result, window: Window) -> dict:
@@ -96,8 +129,8 @@ def window_metrics(result, window: Window) -> dict:
     t = result.t
     for i, cyl in enumerate(CYLINDERS):
         start = window.start[i]
-        before = np.nonzero(t < start - 1e-12)[0]
-        x_ref_before = float(result.x_ref[before[-1], i] if before.size else result.x_ref[0, i])
+        before = int(np.searchsorted(t, start - 1e-12, side="left"))   # samples t < start
+        x_ref_before = float(result.x_ref[max(before - 1, 0), i])
         out[cyl] = cylinder_metrics(t, result.x[:, i], result.x_ref[:, i], result.u[:, i],
                                     start, window.stop, window.band[i], x_ref_before)
     out["platform"] = platform_metrics(t, result.x, result.x_ref, result.params.platform.spacing,
