@@ -136,6 +136,53 @@ def test_rbf_merges_close_centres_into_their_mean_and_sums_weights():
     assert f_after * math.exp(-0.01 / (2 * 0.36)) == pytest.approx(f_before, rel=1e-12)
 
 
+def _reference_network_step(st_, g, z, s, dt):
+    """The network of eqs. 15-19 written plainly (lists, no shortcuts): output, growth,
+    adaptation, winner move, and the merge check against every other node."""
+    n = int(st_[S_NODES])
+    centres = [st_[S_CENTRES + j * RBF_DIM:S_CENTRES + (j + 1) * RBF_DIM].copy()
+               for j in range(n)]
+    weights = [st_[S_WEIGHTS + j] for j in range(n)]
+    d2 = [float(np.sum((z - c) ** 2)) for c in centres]
+    h = [math.exp(-q / (2 * g[L.G_WIDTH] ** 2)) for q in d2]
+    f_hat = sum(w * hj for w, hj in zip(weights, h))
+    weights = [w + dt * (g[L.G_GAMMA] * s * hj - g[L.G_SIGMA] * w) for w, hj in zip(weights, h)]
+    near = int(np.argmin(d2)) if n else -1
+    if n < g[L.G_MAX_NODES] and (n == 0 or (d2[near] > g[L.G_ADD_DIST] ** 2
+                                              and abs(s) > g[L.G_ADD_SURFACE])):
+        centres.append(z.copy())
+        weights.append(dt * g[L.G_GAMMA] * s)
+        near = n
+    centres[near] = centres[near] + g[L.G_CENTRE_RATE] * (z - centres[near])
+    close = [j for j in range(len(centres))
+             if j != near and np.sum((centres[near] - centres[j]) ** 2) < g[L.G_MERGE_DIST] ** 2]
+    return f_hat, len(centres), close
+
+
+def test_rbf_network_matches_the_plain_algorithm_through_growth_and_merges():
+    """On a random walk of inputs that makes the network grow, drift and merge, every update
+    gives the plain algorithm's output and node count, and merges exactly when the plain
+    merge check finds a node closer than merge_dist (the skipped checks skip nothing)."""
+    g = _rbf_gains(G_MAX_NODES=12, G_ADD_DIST=0.3, G_MERGE_DIST=0.28, G_CENTRE_RATE=0.2,
+                   G_ADD_SURFACE=0.0)
+    rng = np.random.default_rng(7)
+    st_ = np.zeros(N_STATE)
+    z = np.zeros(3)
+    merges = 0
+    for _ in range(5000):
+        z = np.clip(z + rng.normal(0.0, 0.08, 3), -1.0, 1.0)
+        s = float(rng.normal(0.0, 1e-3))
+        f_plain, n_plain, close = _reference_network_step(st_, g, z, s, TS)
+        f_hat = rbf_step(st_, g, z[0], z[1], z[2], s, TS, True)
+        assert f_hat == pytest.approx(f_plain, rel=1e-12, abs=1e-300)
+        if close:
+            merges += 1
+            assert st_[S_NODES] < n_plain
+        else:
+            assert st_[S_NODES] == n_plain
+    assert merges > 20
+
+
 def test_asmc_network_grows_and_stays_capped_in_a_run():
     from dtaas import load_scenario, simulate
     gains = gains_with("asmc", max_nodes=6)

@@ -50,13 +50,16 @@ def rbf_step(st, g, z0, z1, z2, s, dt, adapt):
     gamma_s, sigma = g[G_GAMMA] * s, g[G_SIGMA]
     # one pass over the nodes: the nearest centre, the output and the weight adaptation
     near = -1
-    d2_near = math.inf
+    d2_near = d2_second = math.inf      # squared distances from z: nearest, second nearest
     f_hat = 0.0
     for j in range(n):
         d2 = _dist2(st, j, z0, z1, z2)
         if d2 < d2_near:
             near = j
+            d2_second = d2_near
             d2_near = d2
+        elif d2 < d2_second:
+            d2_second = d2
         q = d2 * inv2b2
         h = math.exp(-q) if q < GAUSSIAN_CUTOFF else 0.0
         w = st[S_WEIGHTS + j]
@@ -71,14 +74,24 @@ def rbf_step(st, g, z0, z1, z2, s, dt, adapt):
         st[S_WEIGHTS + n] = 0.0 + dt * gamma_s if adapt else 0.0
         near = n
         n += 1
+        d2_second, d2_near = d2_near, 0.0
     # the winning centre moves toward the sample
     o = S_CENTRES + near * RBF_DIM
     r = g[G_CENTRE_RATE]
     st[o] += r * (z0 - st[o])
     st[o + 1] += r * (z1 - st[o + 1])
     st[o + 2] += r * (z2 - st[o + 2])
-    # merge the winner with any node closer than merge_dist (eq. 17), weights summed
-    m2 = g[G_MERGE_DIST] ** 2
+    # merge the winner with any node closer than merge_dist (eq. 17), weights summed. The
+    # winner moved to |z - c'| = |1 - r| |z - c|, so (triangle inequality) no other centre is
+    # nearer to it than sqrt(d2_second) - |1 - r| sqrt(d2_near): when that clears merge_dist
+    # (by a margin far above rounding) there is nothing to merge and the pass is skipped,
+    # as it is for about 19 updates in 20.
+    m = g[G_MERGE_DIST]
+    if (math.sqrt(d2_second) - abs(1.0 - r) * math.sqrt(d2_near)
+            > m + 1e-9 * (1.0 + m + math.sqrt(d2_second))):
+        st[S_NODES] = n
+        return f_hat
+    m2 = m ** 2
     j = 0
     while j < n:
         if j != near and _dist2(st, j, st[o], st[o + 1], st[o + 2]) < m2:
