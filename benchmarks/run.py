@@ -176,14 +176,15 @@ def integrator_comparison(params: Params, duration: float | None, repeat: int) -
 
 
 def batch(params: Params, n_jobs: int, workers: int) -> dict:
-    """Two batches of ``n_jobs`` perturbed-plant runs: the first includes starting the pool's
-    fork server (once per process: imports and loading the compiled loop), the second runs on
-    the started server (new workers fork from it warm): the sustained throughput."""
+    """Batches of ``n_jobs`` perturbed-plant runs: the first includes starting the pool's
+    fork server (once per process: imports and loading the compiled loop); the next three
+    run on the started server (new workers fork from it warm): the sustained throughput is
+    their median."""
     rng = np.random.default_rng(20240601)
     jobs = [Job(SCENARIO, CONTROLLER, perturbed_params(params, rng), "paper", i, params)
             for i in range(n_jobs)]
     first, _ = clock(run_batch, jobs, workers)
-    t, out = clock(run_batch, jobs, workers)
+    t, out = clock(run_batch, jobs, workers, repeat=3)
     errors = sum(r["error"] is not None for r in out)
     # CPU per job in this process: what the cores could do without a pool or other load
     sample = jobs[:max(4, n_jobs // 10)]
