@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from dtaas.metrics import cylinder_metrics, platform_metrics, window_slice
 
@@ -92,3 +93,52 @@ def test_pitch_error_of_a_rear_offset():
     assert m["max_abs_pitch_error_deg"] == pytest.approx(math.degrees(math.atan(1e-3)),
                                                          rel=1e-9)
     assert m["mean_abs_pitch_error_deg"] == pytest.approx(m["max_abs_pitch_error_deg"])
+
+
+def _numpy_metrics(t, x, x_ref, u, start, stop, band, x_ref_before):
+    """The metric definitions of scenarios.md on numpy arrays, written plainly (masks)."""
+    inside = (t >= start - 1e-12) & (t < stop - 1e-12)
+    tw, e, uw = t[inside], (x - x_ref)[inside], u[inside]
+    tau = tw - tw[0]
+    outside = np.nonzero(np.abs(e) > band)[0]
+    settling = (0.0 if outside.size == 0 else None if outside[-1] == len(e) - 1
+                else tau[outside[-1] + 1])
+    final = x_ref[inside][-1]
+    step = final - x_ref_before
+    return {"mean_abs_error_mm": np.mean(np.abs(e)) * 1e3,
+            "max_abs_error_mm": np.max(np.abs(e)) * 1e3,
+            "rms_error_mm": np.sqrt(np.mean(e ** 2)) * 1e3,
+            "iae_mm_s": np.sum(np.abs(e)) * TS * 1e3,
+            "itae_mm_s2": np.sum(tau * np.abs(e)) * TS * 1e3,
+            "settling_time_s": settling,
+            "overshoot_percent": (None if abs(step) < 1e-9 else
+                                  max(np.max(np.sign(step) * (x[inside] - final)), 0.0)
+                                  / abs(step) * 100),
+            "steady_state_error_mm": np.mean(e[tw >= tw[-1] - 1.0 + 1e-12]) * 1e3,
+            "control_effort_v": np.sqrt(np.mean(uw ** 2)),
+            "chattering_v": np.mean(np.abs(np.diff(uw))) if len(uw) > 1 else 0.0}
+
+
+@settings(max_examples=60, deadline=None)
+@given(n=st.integers(2, 3000), seed=st.integers(0, 2 ** 32 - 1),
+       start=st.floats(0.0, 2.0), length=st.floats(0.001, 3.0),
+       band=st.floats(1e-5, 5e-3), before=st.floats(-0.1, 0.1))
+def test_one_pass_metrics_equal_the_plain_numpy_definitions(n, seed, start, length, band,
+                                                            before):
+    """On random signals and windows (1 sample to the whole signal) the compiled one-pass
+    metrics agree with the definitions computed plainly with numpy."""
+    t = np.arange(n) * TS
+    stop = start + length
+    if not np.any((t >= start - 1e-12) & (t < stop - 1e-12)):
+        return                                        # no sample: refused (tested above)
+    rng = np.random.default_rng(seed)
+    x_ref = np.repeat(rng.uniform(0.0, 0.5, 1 + n // 500), 500)[:n]
+    x = x_ref + rng.normal(0.0, 2e-3, n)
+    u = rng.normal(0.0, 1.0, n)
+    got = cylinder_metrics(t, x, x_ref, u, start, stop, band, before)
+    want = _numpy_metrics(t, x, x_ref, u, start, stop, band, before)
+    for key, value in want.items():
+        if value is None:
+            assert got[key] is None, key
+        else:
+            assert got[key] == pytest.approx(float(value), rel=1e-9, abs=1e-12), key

@@ -97,9 +97,9 @@ def cylinder_metrics(t: np.ndarray, x: np.ndarray, x_ref: np.ndarray, u: np.ndar
 def _pitch_error_extremes(x, x_ref, spacing, lo, hi):
     """Mean and max of |theta - theta_ref| [rad] (paper eq. 1) over ``lo <= k < hi``.
 
-    ``arctan a - arctan b = arctan((a - b) / (1 + a b))`` for ``a b > -1`` (pitch angles
-    under 45 degrees of opposite sign): one ``atan`` per sample, and no cancellation when
-    the two angles are close.
+    ``arctan a - arctan b = arctan((a - b) / (1 + a b))`` for ``a b > -1``, that is whenever
+    the two angles differ by less than 90 degrees: one ``atan`` per sample, and no
+    cancellation when the two angles are close.
     """
     total = largest = 0.0
     for k in range(lo, hi):

@@ -420,6 +420,9 @@ def _parse(data: dict[str, Any], where: str, params: Params) -> Scenario:
         if max(start) >= stop or stop > duration + 1e-9:
             raise InputError(f"{where}: {key} must satisfy start < stop <= duration, got "
                              f"start {max(start):g} s, stop {stop:g} s, duration {duration:g} s")
+        if stop - max(start) < ts - 1e-12:
+            raise InputError(f"{where}: {key} spans {stop - max(start):g} s from its latest "
+                             f"start, less than one sample ({ts:g} s); expected a longer window")
         band = _per_cylinder(where, f"{key}.band", w["band"], positive=True)
         primary = w.get("primary", "mean_abs_error")
         if primary not in _METRICS:
