@@ -129,8 +129,8 @@ def window_metrics(result, window: Window) -> dict:
     t = result.t
     for i, cyl in enumerate(CYLINDERS):
         start = window.start[i]
-        before = int(np.searchsorted(t, start - 1e-12, side="left"))   # samples t < start
-        x_ref_before = float(result.x_ref[max(before - 1, 0), i])
+        first = window_slice(t, start, window.stop).start      # the window's first sample
+        x_ref_before = float(result.x_ref[max(first - 1, 0), i])
         out[cyl] = cylinder_metrics(t, result.x[:, i], result.x_ref[:, i], result.u[:, i],
                                     start, window.stop, window.band[i], x_ref_before)
     out["platform"] = platform_metrics(t, result.x, result.x_ref, result.params.platform.spacing,
