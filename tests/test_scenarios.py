@@ -1,5 +1,6 @@
 """Scenario references: platform lift and pitch through the inverse kinematics; moves."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -71,3 +72,21 @@ def test_table_reference_velocity_is_the_slope_of_each_segment():
     pos, vel = sc.references(t, P.platform.spacing)
     assert list(vel[:, 0]) == pytest.approx([0.0, 0.1, 0.1, 0.1, -0.05, -0.05, 0.0, 0.0])
     assert pos[0, 0] == 0.1 and pos[-1, 0] == 0.15
+
+
+def test_sampled_references_are_remembered_by_content_and_returned_as_new_arrays():
+    """The remembered references equal a fresh sampling, a caller changing its arrays does
+    not change the next call's, and a scenario with other moves gets its own."""
+    sc = load_scenario("target", P)
+    ts, spacing = P.simulation.sample_time, P.platform.spacing
+    t, pos, vel = sc.sampled_references(ts, spacing)
+    fresh_t = sc.sample_times(ts)
+    fresh_pos, fresh_vel = sc.references(fresh_t, spacing)
+    assert np.array_equal(t, fresh_t) and np.array_equal(pos, fresh_pos)
+    assert np.array_equal(vel, fresh_vel)
+    pos[:] = -1.0
+    assert np.array_equal(sc.sampled_references(ts, spacing)[1], fresh_pos)
+    profiles = {cyl: dict(p, initial=p["initial"] + 0.01) for cyl, p in sc.profiles.items()}
+    other = dataclasses.replace(sc, profiles=profiles)
+    assert np.allclose(other.sampled_references(ts, spacing)[1][0], fresh_pos[0] + 0.01)
+    assert sc.sampled_references(2 * ts, spacing)[0][1] == 2 * ts

@@ -83,8 +83,7 @@ class HydraulicPlant:
 def run_with_plant(plant: Plant, controllers: tuple[Controller, Controller],
                    scenario: Scenario, spacing: float, delay: bool = True) -> dict:
     """Drive ``plant`` through ``scenario`` sample by sample; returns arrays t, x_meas, u."""
-    t = scenario.sample_times(plant.sample_time)
-    x_ref, v_ref = scenario.references(t, spacing)
+    t, x_ref, v_ref = scenario.sampled_references(plant.sample_time, spacing)
     dist = scenario.disturbance_samples(t)
     plant.reset(x_ref[0, 0], x_ref[0, 1])
     for c in controllers:

@@ -8,6 +8,8 @@ the inverse kinematics. Everything is validated on load; errors name the file an
 
 from __future__ import annotations
 
+import functools
+import json
 import math
 import tomllib
 from dataclasses import dataclass
@@ -58,7 +60,8 @@ class Window:
 
 @dataclass(frozen=True)
 class Scenario:
-    """A validated scenario; ``references(t)`` and ``disturbances(t)`` sample it."""
+    """A validated scenario; ``references(t)`` and ``disturbance_samples(t)`` sample it,
+    ``sampled_references(Ts, spacing)`` at the controller's sample instants."""
     name: str
     description: str
     paper_figure: str
@@ -72,23 +75,22 @@ class Scenario:
 
     def sample_times(self, sample_time: float) -> np.ndarray:
         """Controller sample instants ``k Ts`` [s], from an integer counter."""
-        n = int(math.floor(self.duration / sample_time + 1e-9))
-        return np.arange(n) * sample_time
+        return _sample_times(self.duration, sample_time)
 
     def references(self, t: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
         """Reference positions and velocities (N, 2) [m], [m/s] of both cylinders at ``t``."""
-        pos = np.zeros((len(t), 2))
-        vel = np.zeros((len(t), 2))
-        if self.frame == "cylinders":
-            for i, cyl in enumerate(CYLINDERS):
-                pos[:, i], vel[:, i] = _profile(self.profiles[cyl], t)
-        else:
-            z, dz = _profile(self.profiles["lift"], t)
-            th, dth = _profile(self.profiles["pitch"], t)
-            pos[:, 0], pos[:, 1] = inverse_kinematics(z, th, spacing)
-            dhalf = 0.5 * spacing * dth / np.cos(th) ** 2
-            vel[:, 0], vel[:, 1] = dz + dhalf, dz - dhalf
-        return pos, vel
+        return _references(self.frame, self.profiles, t, spacing)
+
+    def sampled_references(self, sample_time: float, spacing: float
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The sample instants [s] and the references at them (see :meth:`references`).
+
+        Remembered by content (frame, profiles, duration, sample time, spacing), so a
+        scenario run many times is sampled once; every call returns arrays of its own.
+        """
+        cached = _cached_sampled_references(self.frame, json.dumps(self.profiles, sort_keys=True),
+                                            self.duration, sample_time, spacing)
+        return tuple(a.copy() for a in cached)
 
     def disturbance_samples(self, t: np.ndarray) -> np.ndarray:
         """Disturbance channels (N, 2, N_DIST), held over each sample (SI units)."""
@@ -103,6 +105,35 @@ class Scenario:
 
     def paper_window(self) -> Window:
         return next(w for w in self.windows if w.paper)
+
+
+def _sample_times(duration: float, sample_time: float) -> np.ndarray:
+    n = int(math.floor(duration / sample_time + 1e-9))
+    return np.arange(n) * sample_time
+
+
+def _references(frame: str, profiles: dict[str, dict[str, Any]], t: np.ndarray,
+                spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    pos = np.zeros((len(t), 2))
+    vel = np.zeros((len(t), 2))
+    if frame == "cylinders":
+        for i, cyl in enumerate(CYLINDERS):
+            pos[:, i], vel[:, i] = _profile(profiles[cyl], t)
+    else:
+        z, dz = _profile(profiles["lift"], t)
+        th, dth = _profile(profiles["pitch"], t)
+        pos[:, 0], pos[:, 1] = inverse_kinematics(z, th, spacing)
+        dhalf = 0.5 * spacing * dth / np.cos(th) ** 2
+        vel[:, 0], vel[:, 1] = dz + dhalf, dz - dhalf
+    return pos, vel
+
+
+@functools.lru_cache(maxsize=16)
+def _cached_sampled_references(frame: str, profiles_json: str, duration: float,
+                               sample_time: float, spacing: float
+                               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    t = _sample_times(duration, sample_time)
+    return (t, *_references(frame, json.loads(profiles_json), t, spacing))
 
 
 def _profile(p: dict[str, Any], t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -451,9 +482,9 @@ def _parse(data: dict[str, Any], where: str, params: Params) -> Scenario:
 
 def _check_stroke(sc: Scenario, where: str, params: Params) -> None:
     """References must stay inside the stroke [0, L]; references and disturbances finite."""
-    t = sc.sample_times(params.simulation.sample_time)
     with np.errstate(all="ignore"):             # extreme finite inputs are judged below
-        pos, vel = sc.references(t, params.platform.spacing)
+        t, pos, vel = sc.sampled_references(params.simulation.sample_time,
+                                            params.platform.spacing)
         dist = [_disturbance(d, t) for d in sc.disturbances]
     stroke = params.cylinder.stroke
     for i, cyl in enumerate(CYLINDERS):

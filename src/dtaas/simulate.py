@@ -144,8 +144,7 @@ class LoopInputs:
 def prepare(scenario: Scenario, params: Params, seed: int | None = None) -> LoopInputs:
     """Sample the scenario and draw the noise for a run on the plant ``params``."""
     ts = params.simulation.sample_time
-    t = scenario.sample_times(ts)
-    x_ref, v_ref = scenario.references(t, params.platform.spacing)
+    t, x_ref, v_ref = scenario.sampled_references(ts, params.platform.spacing)
     seed = params.simulation.seed if seed is None else seed
     noise_x, noise_p = draw_noise(params, len(t), seed)
     return LoopInputs(k=pack(params), sn=pack_sensors(params),
