@@ -90,3 +90,17 @@ def test_sampled_references_are_remembered_by_content_and_returned_as_new_arrays
     other = dataclasses.replace(sc, profiles=profiles)
     assert np.allclose(other.sampled_references(ts, spacing)[1][0], fresh_pos[0] + 0.01)
     assert sc.sampled_references(2 * ts, spacing)[0][1] == 2 * ts
+
+
+def test_references_of_very_long_runs_are_sampled_afresh_and_equal():
+    """Runs beyond CACHED_SAMPLES are not remembered (memory), and give the same arrays."""
+    from dtaas import scenario as scenario_module
+    sc = load_scenario("step", P)
+    ts, spacing = P.simulation.sample_time, P.platform.spacing
+    remembered = sc.sampled_references(ts, spacing)
+    before = scenario_module._cached_sampled_references.cache_info().currsize
+    long_run = dataclasses.replace(sc, duration=(scenario_module.CACHED_SAMPLES + 10) * ts)
+    t, pos, _ = long_run.sampled_references(ts, spacing)
+    assert scenario_module._cached_sampled_references.cache_info().currsize == before
+    assert len(t) == scenario_module.CACHED_SAMPLES + 10
+    assert np.array_equal(pos[:len(remembered[1])], remembered[1])

@@ -43,6 +43,7 @@ _DIST_OPTIONAL = {"sine": {"stop", "phase"}}
 MAX_MOVE_VELOCITY = 10.0          # m/s: the controllers' reference-speed guard
 MAX_MOVE_ACCELERATION = 1.0e4     # m/s^2
 _METRICS = ("mean_abs_error", "max_abs_error", "rms_error", "iae", "settling_time")
+CACHED_SAMPLES = 500_000   # longest run whose references are remembered (20 MB an entry)
 
 
 @dataclass(frozen=True)
@@ -85,9 +86,13 @@ class Scenario:
                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The sample instants [s] and the references at them (see :meth:`references`).
 
-        Remembered by content (frame, profiles, duration, sample time, spacing), so a
-        scenario run many times is sampled once; every call returns arrays of its own.
+        Remembered by content (frame, profiles, duration, sample time, spacing) for runs of
+        up to ``CACHED_SAMPLES`` samples, so a scenario run many times is sampled once; every
+        call returns arrays of its own.
         """
+        if _sample_count(self.duration, sample_time) > CACHED_SAMPLES:
+            t = self.sample_times(sample_time)
+            return (t, *self.references(t, spacing))
         cached = _cached_sampled_references(self.frame, json.dumps(self.profiles, sort_keys=True),
                                             self.duration, sample_time, spacing)
         return tuple(a.copy() for a in cached)
@@ -107,9 +112,12 @@ class Scenario:
         return next(w for w in self.windows if w.paper)
 
 
+def _sample_count(duration: float, sample_time: float) -> int:
+    return int(math.floor(duration / sample_time + 1e-9))
+
+
 def _sample_times(duration: float, sample_time: float) -> np.ndarray:
-    n = int(math.floor(duration / sample_time + 1e-9))
-    return np.arange(n) * sample_time
+    return np.arange(_sample_count(duration, sample_time)) * sample_time
 
 
 def _references(frame: str, profiles: dict[str, dict[str, Any]], t: np.ndarray,
@@ -128,7 +136,7 @@ def _references(frame: str, profiles: dict[str, dict[str, Any]], t: np.ndarray,
     return pos, vel
 
 
-@functools.lru_cache(maxsize=16)
+@functools.lru_cache(maxsize=8)
 def _cached_sampled_references(frame: str, profiles_json: str, duration: float,
                                sample_time: float, spacing: float
                                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
