@@ -146,8 +146,8 @@ class OutputFolder:
         self.overwrite = overwrite
         if self.path.exists() and not self.path.is_dir():
             raise InputError(f"--out {self.path}: exists and is not a folder")
-        if self.path.is_dir() and not overwrite and self._earlier():
-            earlier = self._earlier()
+        earlier = self._earlier() if self.path.is_dir() and not overwrite else []
+        if earlier:
             raise InputError(f"--out {self.path}: holds earlier results ({', '.join(earlier[:4])}"
                              f"{', ...' if len(earlier) > 4 else ''}); choose another folder "
                              f"or pass --overwrite")
