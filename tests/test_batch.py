@@ -1,6 +1,6 @@
 """The batch runner: the same numbers whatever the number of workers, the same as a single
 ``simulate`` call, jobs in order, bad jobs reported without stopping the batch; and the
-Monte Carlo parameter draws stay within the ranges of model.md sec. 4."""
+Monte Carlo parameter draws stay within the ranges of docs/model.md sec. 13."""
 
 from __future__ import annotations
 
@@ -12,8 +12,10 @@ import numpy as np
 import pytest
 
 import dtaas
-from dtaas.batch import (ARRAY_FIELDS, PERTURBATION_RANGES, RATED_FLOW_SCALE, Job,
+from dtaas.batch import (ARRAY_FIELDS, PERTURBATIONS, Job, perturbation_table,
                          perturbed_params, run_batch)
+from dtaas.errors import InputError
+from dtaas.limit_cycle import result_limit_cycle
 from dtaas.metrics import result_metrics
 from dtaas.params import Params
 
@@ -75,6 +77,18 @@ def test_batch_equals_a_single_simulate_call(jobs):
     assert res["seed"] == 1 and res["gains"] == "paper" and res["controller"] == "asmc"
 
 
+def test_batch_gives_the_limit_cycle_verdict_of_the_run():
+    job = Job("step", "pid", None, "paper", 1)                  # holds from 2 s to 15 s
+    direct = dtaas.simulate(dtaas.load_scenario(job.scenario), job.controller,
+                            gains=job.gains, seed=job.seed)
+    lc = result_limit_cycle(direct)
+    (res,) = run_batch([job], workers=1)
+    for i, cyl in enumerate(("front", "rear")):
+        assert res["limit_cycle"][cyl] == {"oscillation_mm_s": lc.speed[i] * 1e3,
+                                           "limit_cycle": bool(lc.cycling[i])}
+        assert res["limit_cycle"][cyl]["oscillation_mm_s"] is not None
+
+
 def test_chunking_does_not_change_results(jobs):
     a = run_batch(jobs[:4], workers=2, chunksize=3, arrays=True)
     b = run_batch(jobs[:4], workers=1, chunksize=1, arrays=True)
@@ -89,6 +103,7 @@ def test_a_bad_job_is_reported_and_the_others_run():
     assert out[0]["error"] is None and out[3]["error"] is None
     assert out[0]["metrics"] == out[3]["metrics"]
     assert "no-such-scenario" in out[1]["error"] and out[1]["metrics"] is None
+    assert out[1]["limit_cycle"] is None and out[0]["limit_cycle"] is not None
     assert "lqr" in out[2]["error"] and out[2]["metrics"] is None
     assert seen[-1] == (4, 4)
 
@@ -98,21 +113,77 @@ def test_workers_must_be_positive():
         run_batch([Job()], workers=0)
 
 
+# the robustness ranges of docs/model.md sec. 13 around the nominal plant (absolute values)
+NOMINAL_RANGES = {
+    "fluid.density": (850.0, 900.0), "fluid.bulk_modulus": (0.7e9, 1.7e9),
+    "supply.supply_pressure": (10.0e6, 21.0e6), "cylinder.dead_volume_cap": (1.0e-4, 5.0e-4),
+    "cylinder.dead_volume_rod": (1.0e-4, 5.0e-4), "cylinder.internal_leakage": (0.0, 1.0e-12),
+    "valve.discharge_coefficient": (0.6, 0.7), "valve.gradient_ratio": (0.5, 1.0),
+    "valve.deadzone_lower": (-2.0, -0.5), "valve.deadzone_upper": (0.5, 2.0),
+    "valve.spool_frequency": (10.0, 60.0), "platform.mass": (1500.0, 3000.0),
+    "platform.cg_offset": (0.0, 0.3), "friction.coulomb": (300.0, 2000.0),
+    "valve.port_area": (0.5 * Params().valve.port_area, 2.0 * Params().valve.port_area),
+}
+
+
+def _drawn(draws: list[Params], parameter: str) -> np.ndarray:
+    table, key = parameter.split(".")
+    return np.array([getattr(getattr(p, table), key) for p in draws])
+
+
 def test_perturbed_params_stay_within_the_design_ranges():
     base = Params()
     draws = [perturbed_params(base, seed) for seed in range(200)]
-    for (table, key), (lo, hi) in PERTURBATION_RANGES.items():
-        values = np.array([getattr(getattr(p, table), key) for p in draws])
-        assert np.all(values >= lo) and np.all(values <= hi), (table, key)
+    table = perturbation_table(base)
+    assert [r["parameter"] for r in table] == list(NOMINAL_RANGES)
+    for row in table:
+        lo, hi = NOMINAL_RANGES[row["parameter"]]
+        assert (row["from"], row["to"]) == pytest.approx((lo, hi), rel=1e-12, abs=1e-30)
+        values = _drawn(draws, row["parameter"])
+        span = 1e-12 * max(abs(lo), abs(hi))
+        assert np.all(values >= lo - span) and np.all(values <= hi + span), row["parameter"]
         # the draws fill the range rather than sitting at one value
-        assert values.max() - values.min() > 0.8 * (hi - lo), (table, key)
-    scale = np.array([p.valve.port_area for p in draws]) / base.valve.port_area
-    assert scale.min() >= RATED_FLOW_SCALE[0] and scale.max() <= RATED_FLOW_SCALE[1]
+        assert values.max() - values.min() > 0.8 * (hi - lo), row["parameter"]
     for p in draws:     # the relief keeps its nominal margin above the supply
         assert p.supply.relief_pressure == pytest.approx(
             p.supply.supply_pressure * base.supply.relief_pressure / base.supply.supply_pressure)
         assert p.sensors == base.sensors and p.simulation == base.simulation
         assert p.cylinder.bore == base.cylinder.bore
+
+
+def test_perturbed_params_are_drawn_around_the_base_plant():
+    """Scale factors multiply the base value, offsets add to it; the rest is the base's."""
+    base = Params().replace(platform={"mass": 2500.0, "cg_offset": -0.1},
+                            fluid={"bulk_modulus": 0.9e9},
+                            cylinder={"internal_leakage": 0.0, "bore": 0.09})
+    draws = [perturbed_params(base, seed) for seed in range(200)]
+    nominal = [perturbed_params(None, seed) for seed in range(200)]
+    for p in PERTURBATIONS:
+        name = f"{p.table}.{p.key}"
+        b = getattr(getattr(base, p.table), p.key)
+        lo, hi = sorted((b * p.low, b * p.high) if p.kind == "scale"
+                        else (b + p.low, b + p.high))
+        values = _drawn(draws, name)
+        span = 1e-12 * max(abs(lo), abs(hi))
+        assert np.all(values >= lo - span) and np.all(values <= hi + span), name
+    mass = _drawn(draws, "platform.mass")
+    assert mass.min() >= 2500.0 * 0.75 and mass.max() <= 2500.0 * 1.5
+    assert mass.max() > 3000.0                               # beyond the nominal study's range
+    assert not np.array_equal(mass, _drawn(nominal, "platform.mass"))
+    assert np.all(_drawn(draws, "cylinder.internal_leakage") == 0.0)     # 0 scaled stays 0
+    cg = _drawn(draws, "platform.cg_offset")
+    assert cg.min() >= -0.3 and cg.max() <= 0.0 and cg.min() < -0.25     # offset, not scale
+    assert all(p.cylinder.bore == 0.09 for p in draws)
+    # the same seed gives the same factors on any base
+    np.testing.assert_allclose(mass / 2500.0, _drawn(nominal, "platform.mass") / 2000.0,
+                               rtol=1e-12)
+
+
+def test_a_draw_that_is_not_a_valid_plant_names_the_parameter():
+    base = Params().replace(valve={"discharge_coefficient": 0.97})   # x 1.077 passes 1
+    with pytest.raises(InputError, match=r"drawn around the base plant.*discharge_coefficient"):
+        for seed in range(50):
+            perturbed_params(base, seed)
 
 
 def test_perturbed_params_are_reproducible_from_the_seed():

@@ -13,7 +13,7 @@ def test_compare_writes_table_metrics_csv_and_figures(tmp_path, capsys):
     out = tmp_path / "step"
     assert main(["compare", "step", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "mean abs error [mm]" in printed and "ASMC vs PID [%]" in printed
+    assert "mean abs error [mm]" in printed and "ASMC vs PID [% lower]" in printed
     doc = json.loads((out / "metrics.json").read_text())
     assert doc["scenario"] == "step"
     for c in ("pid", "smc", "asmc"):
@@ -26,9 +26,9 @@ def test_compare_writes_table_metrics_csv_and_figures(tmp_path, capsys):
         header = next(csv.reader(f))
     for c in ("pid", "smc", "asmc"):
         for k in ("front", "rear"):
-            for q in ("ref", "x", "u", "p1", "p2"):
+            for q in ("ref_m", "x_m", "x_meas_m", "u_V", "p1_Pa", "p2_Pa", "fault_code"):
                 assert f"{c}_{k}_{q}" in header
-    assert header[0] == "t" and "asmc_front_disturbance_estimate" in header
+    assert header[0] == "t_s" and "asmc_front_disturbance_estimate_m_per_s" in header
     assert (out / "tracking.png").stat().st_size > 10_000
     assert not any(p.name.startswith(".partial") for p in out.iterdir())
 
@@ -86,15 +86,52 @@ def test_params_file_changes_the_plant(tmp_path):
             != nominal["controllers"]["pid"]["front"]["mean_abs_error_mm"])
 
 
-def test_report_covers_every_scenario_beside_the_paper(tmp_path):
-    out = tmp_path / "rep"
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    """The folder of one `dtaas report` run (checked to exit with 0)."""
+    out = tmp_path_factory.mktemp("report") / "rep"
     assert main(["report", "--out", str(out)]) == 0
+    return out
+
+
+def test_report_covers_every_scenario_beside_the_paper(report):
+    out = report
     text = (out / "report.md").read_text()
     for name in ("step", "step-large", "sine", "step-disturbance", "target",
                  "target-disturbance"):
         assert f"## {name} " in text
         assert (out / name / "tracking.png").exists()
     assert "28.34 / 18.67 / 13.38" in text          # the paper's step numbers, front
+    assert text.startswith("# DTAAS controller comparison\n\nProduced by dtaas ")
+    assert "| paper: ASMC vs PID [% lower] | here: ASMC vs PID [% lower] |" in text
+
+
+def _cells(row: str) -> list[str]:
+    return [c.strip() for c in row.strip().strip("|").split("|")]
+
+
+def test_report_never_turns_a_settling_inside_the_band_into_a_gain(report):
+    """Wherever a controller's error is inside the band from the window's start, the report's
+    comparison columns say "- (a)" instead of a percentage (both tables)."""
+    out = report
+    text = (out / "report.md").read_text()
+    for name in ("step", "step-large", "sine", "step-disturbance", "target",
+                 "target-disturbance"):
+        ctrl = json.loads((out / name / "metrics.json").read_text())["controllers"]
+        section = text.split(f"## {name} ")[1].split("\n## ")[0]
+        for cyl in ("front", "rear"):
+            start = {c: ctrl[c][cyl]["settled_from_start"] for c in ("pid", "smc", "asmc")}
+            for row in section.splitlines():
+                if not row.startswith(f"| settling time [s] | {cyl} |"):
+                    continue
+                cells = _cells(row)
+                if len(cells) == 7:                          # PID SMC ASMC, vs PID, vs SMC
+                    pairs = [(cells[5], "pid"), (cells[6], "smc")]
+                else:                                        # beside the paper: vs PID
+                    pairs = [(cells[5], "pid")]
+                for cell, other in pairs:
+                    if start["asmc"] or start[other]:
+                        assert cell == "- (a)", (name, row)
 
 
 def test_overwrite_replaces_earlier_results_as_a_whole(tmp_path):
@@ -115,10 +152,8 @@ def test_unusable_out_fails_at_once_with_one_line(tmp_path, capsys):
     assert "running" not in captured.err                     # failed before any simulation
 
 
-def test_report_does_not_rank_step_large(tmp_path):
-    out = tmp_path / "rep"
-    assert main(["report", "--out", str(out)]) == 0
-    section = (out / "report.md").read_text().split("## step-large ")[1].split("## ")[0]
+def test_report_does_not_rank_step_large(report):
+    section = (report / "report.md").read_text().split("## step-large ")[1].split("## ")[0]
     assert "not ranked" in section and "ranking ASMC" not in section
 
 

@@ -23,7 +23,7 @@ def documents():
     return docs
 
 
-# the paper's metric for each figure (scenarios.md): mean absolute error for Figs. 5, 6, 9;
+# the paper's metric for each figure (docs/scenarios.md): mean absolute error for Figs. 5, 6, 9;
 # maximum absolute error after the disturbance for Figs. 7 and 10
 EXPECTED_METRIC = {"step": "mean_abs_error_mm", "sine": "mean_abs_error_mm",
                    "target": "mean_abs_error_mm", "step-disturbance": "max_abs_error_mm",

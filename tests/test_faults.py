@@ -5,7 +5,7 @@ import pytest
 
 from dtaas import Params, load_gains, load_scenario, simulate
 from dtaas.cli import main
-from dtaas.faults import RELIEF_MARGIN, judge
+from dtaas.faults import judge
 from dtaas.scenario import builtin_names
 
 P = Params()
@@ -25,7 +25,24 @@ def test_fault_outcome_is_in_spec_or_detected_and_safe(name, controller, gains):
     r = simulate(load_scenario(name, P), controller, params=P, gains=load_gains(gains))
     o = judge(r)
     assert o.acceptable, o
-    assert o.finite and o.stroke_ok and o.peak_pressure_ratio <= RELIEF_MARGIN
+    rated = P.sensors.pressure_range / P.supply.relief_pressure
+    assert o.finite and o.stroke_ok and o.peak_pressure_ratio <= rated
+
+
+@pytest.mark.parametrize("gains", ["paper", "tuned"])
+def test_every_controller_lowers_the_load_step_peak_below_the_passive_one(gains, tmp_path):
+    """The 50 kN load step drives the loaded chamber through the relief setting; with the
+    valve held closed the relief's override alone lets it reach about 1.11 x the setting.
+    Every controller opens the valve against it (the chamber then also flows back to the
+    supply) and ends below that passive peak."""
+    sc = load_scenario("fault-load-step", P)
+    closed = tmp_path / "closed.toml"
+    closed.write_text("[pid]\nkp = 1e-9\nki = 0.0\nkd = 0.0\n", encoding="utf-8")
+    passive = judge(simulate(sc, "pid", params=P, gains=load_gains(closed)))
+    assert passive.peak_pressure_ratio > 1.08
+    for controller in ("pid", "smc", "asmc"):
+        o = judge(simulate(sc, controller, params=P, gains=load_gains(gains)))
+        assert o.peak_pressure_ratio < passive.peak_pressure_ratio - 0.03, (controller, o)
 
 
 def test_each_fault_channel_changes_the_run():
@@ -74,3 +91,24 @@ def test_fault_channel_values_outside_their_range_are_rejected(channel, amplitud
             "window": [{"name": "all", "start": 0.0, "band": 0.002}]}
     with pytest.raises(InputError, match=channel):
         _parse(data, "test", P)
+
+
+def test_a_sustained_limit_cycle_is_its_own_unacceptable_outcome():
+    """A PID with twenty times the paper's gain (kp 4 V/mm, no derivative) rides out the
+    supply drop within the error spec, but in a +/-10 V limit cycle: not "in spec"."""
+    import copy
+
+    from dtaas.control.gains import GainSet
+    from dtaas.faults import outcome_table
+    from dtaas.limit_cycle import LIMIT_SPEED
+    values = copy.deepcopy(load_gains("paper").values)
+    values["pid"].update(kp=4.0, kd=0.0)
+    sc = load_scenario("fault-supply-drop", P)
+    hot = judge(simulate(sc, "pid", params=P, gains=GainSet("hot", values)))
+    assert hot.primary_value <= hot.limit and not hot.faults       # the error alone passes
+    assert hot.outcome == "limit cycle" and not hot.acceptable
+    assert max(hot.oscillation) > 4 * LIMIT_SPEED * 1e3
+    calm = judge(simulate(sc, "pid", params=P, gains=load_gains("tuned")))
+    assert calm.outcome == "in spec" and max(calm.oscillation) < LIMIT_SPEED * 1e3 / 4
+    table = outcome_table([hot, calm])
+    assert "oscillation [mm/s]" in table and "limit cycle" in table

@@ -1,4 +1,4 @@
-"""The metric definitions of scenarios.md on an error signal whose metrics are known."""
+"""The metric definitions of docs/scenarios.md on an error signal whose metrics are known."""
 
 from __future__ import annotations
 
@@ -65,18 +65,48 @@ def test_control_effort_and_chattering():
     assert m["chattering_v"] == pytest.approx(2.0, rel=1e-12)
 
 
-def _settling(error: np.ndarray) -> float | None:
+def _settling_metrics(error: np.ndarray) -> dict:
     t = np.arange(len(error)) * TS
     zero = np.zeros(len(error))
-    return cylinder_metrics(t, error, zero, zero, 0.0, 1.0, 0.1, 0.0)["settling_time_s"]
+    return cylinder_metrics(t, error, zero, zero, 0.0, 1.0, 0.1, 0.0)
 
 
 def test_settling_time_edge_cases():
-    """Inside the band from the start: 0; outside at the last sample: never settled; else the
-    time of the first sample of the final stay inside."""
-    assert _settling(np.zeros(5)) == 0.0
-    assert _settling(np.array([1.0, 0, 0, 0, 1.0])) is None
-    assert _settling(np.array([1.0, 1.0, 0, 0, 0])) == 2 * TS
+    """Inside the band from the start: 0, flagged settled_from_start; outside at the last
+    sample: never settled; else the time of the first sample of the final stay inside."""
+    start = _settling_metrics(np.zeros(5))
+    assert start["settling_time_s"] == 0.0 and start["settled"] and start["settled_from_start"]
+    never = _settling_metrics(np.array([1.0, 0, 0, 0, 1.0]))
+    assert never["settling_time_s"] is None and not never["settled"]
+    assert not never["settled_from_start"]
+    late = _settling_metrics(np.array([1.0, 1.0, 0, 0, 0]))
+    assert late["settling_time_s"] == 2 * TS and not late["settled_from_start"]
+    # leaving the band later and coming back is a settling time, not a start inside it
+    back = _settling_metrics(np.array([0, 0, 1.0, 0, 0]))
+    assert back["settling_time_s"] == 3 * TS and not back["settled_from_start"]
+
+
+def _overshoot(x_ref: np.ndarray, before: float, band: float = 0.001) -> float | None:
+    """Overshoot of a rod that runs 1 mm beyond the window's final reference."""
+    t = np.arange(len(x_ref)) * TS
+    x = x_ref.copy()
+    x[len(x) // 2] = x_ref[-1] + 0.001 * np.sign(x_ref[-1] - before or 1.0)
+    return cylinder_metrics(t, x, x_ref, np.zeros(len(t)), 0.0, 1.0, band,
+                            before)["overshoot_percent"]
+
+
+def test_overshoot_needs_a_step_larger_than_the_band():
+    """A 10 mm step across the window: 1 mm beyond it is 10 %; a reference change across the
+    window no larger than the band (a window inside a sine, a hold) has no overshoot, nor one
+    whose reference goes beyond its final value (several moves)."""
+    assert _overshoot(np.full(100, 0.010), 0.0) == pytest.approx(10.0, rel=1e-12)
+    assert _overshoot(np.full(100, -0.010), 0.0) == pytest.approx(10.0, rel=1e-12)
+    assert _overshoot(np.full(100, 0.0009), 0.0) is None          # step within the band
+    assert _overshoot(np.full(100, 0.4), 0.4) is None              # no step at all
+    ramp = np.linspace(0.0, 0.010, 100)                            # a ramp to the final value
+    assert _overshoot(ramp, 0.0) == pytest.approx(10.0, rel=1e-9)
+    beyond = np.concatenate([np.full(50, 0.020), np.full(50, 0.010)])   # 0 -> 20 -> 10 mm
+    assert _overshoot(beyond, 0.0) is None
 
 
 def test_a_window_without_samples_is_an_error():
@@ -96,24 +126,27 @@ def test_pitch_error_of_a_rear_offset():
 
 
 def _numpy_metrics(t, x, x_ref, u, start, stop, band, x_ref_before):
-    """The metric definitions of scenarios.md on numpy arrays, written plainly (masks)."""
+    """The metric definitions of docs/scenarios.md on numpy arrays, written plainly (masks)."""
     inside = (t >= start - 1e-12) & (t < stop - 1e-12)
     tw, e, uw = t[inside], (x - x_ref)[inside], u[inside]
     tau = tw - tw[0]
     outside = np.nonzero(np.abs(e) > band)[0]
     settling = (0.0 if outside.size == 0 else None if outside[-1] == len(e) - 1
                 else tau[outside[-1] + 1])
-    final = x_ref[inside][-1]
+    ref = x_ref[inside]
+    final = ref[-1]
     step = final - x_ref_before
+    holds_step = (abs(step) > band and ref.min() >= min(x_ref_before, final) - band
+                  and ref.max() <= max(x_ref_before, final) + band)
     return {"mean_abs_error_mm": np.mean(np.abs(e)) * 1e3,
             "max_abs_error_mm": np.max(np.abs(e)) * 1e3,
             "rms_error_mm": np.sqrt(np.mean(e ** 2)) * 1e3,
             "iae_mm_s": np.sum(np.abs(e)) * TS * 1e3,
             "itae_mm_s2": np.sum(tau * np.abs(e)) * TS * 1e3,
             "settling_time_s": settling,
-            "overshoot_percent": (None if abs(step) < 1e-9 else
-                                  max(np.max(np.sign(step) * (x[inside] - final)), 0.0)
-                                  / abs(step) * 100),
+            "settled_from_start": outside.size == 0,
+            "overshoot_percent": (max(np.max(np.sign(step) * (x[inside] - final)), 0.0)
+                                  / abs(step) * 100 if holds_step else None),
             "steady_state_error_mm": np.mean(e[tw >= tw[-1] - 1.0 + 1e-12]) * 1e3,
             "control_effort_v": np.sqrt(np.mean(uw ** 2)),
             "chattering_v": np.mean(np.abs(np.diff(uw))) if len(uw) > 1 else 0.0}

@@ -31,7 +31,7 @@ RADAU_CASES = [("step", "asmc"), ("step-large", "asmc"), ("sine", "asmc"), ("tar
                ("step", "pid")]
 INTEGRATORS = ("dopri5", "rk4")
 QUIET = {"noise": False, "quantisation": False}
-# the stiff corner of the Monte Carlo ranges of model.md sec. 4, all at once
+# the stiff corner of the Monte Carlo ranges of docs/model.md sec. 13, all at once
 STIFF = {"fluid": {"bulk_modulus": 1.7e9},
          "cylinder": {"dead_volume_cap": 1.0e-4, "dead_volume_rod": 1.0e-4},
          "platform": {"mass": 1500.0}, "valve": {"spool_frequency": 60.0},
@@ -66,7 +66,7 @@ def _max_errors(res, ref) -> tuple[float, float]:
 def test_integrators_match_radau(clean_params, scenario, controller, integrator):
     """Closed loop, first 1.5 s (the steps happen at 1 s), noise and quantisation off: both
     integrators at their defaults (dopri5 rtol 1e-7; RK4 5 substeps) stay within 1e-7 m of
-    ``solve_ivp`` Radau at rtol 1e-9 (model.md sec. 2 expects about 1e-9 m), and within 1e-5
+    ``solve_ivp`` Radau at rtol 1e-9 (docs/performance.md), and within 1e-5
     ps of its pressures (a fortieth of the pressure sensor's 6 kPa resolution). Same
     controller, sensors and held commands in both."""
     params = clean_params.replace(simulation={"integrator": integrator})
@@ -109,7 +109,8 @@ def test_dopri5_adapts_to_a_stiff_plant():
     assert _max_errors(fixed, ref)[0] > 2e-7
     per_sample = lambda r: r.integration.evaluations / len(r.t)   # noqa: E731
     assert per_sample(adaptive) > per_sample(nominal)
-    assert adaptive.integration.accepted > 1.1 * len(adaptive.t)   # often several per sample
+    assert adaptive.integration.accepted > nominal.integration.accepted
+    assert adaptive.integration.rejected > nominal.integration.rejected
     assert per_sample(nominal) < 7.0         # about one 6-evaluation step per sample
 
 

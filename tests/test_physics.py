@@ -1,4 +1,4 @@
-"""Physics of the truth model against analytic results (model.md secs. 2 and 4, paper eqs. 1-3,
+"""Physics of the truth model against analytic results (docs/model.md, paper eqs. 1-3,
 10-14).
 
 Every expected value here comes from a formula (paper eq. 3, orifice equation, oil-spring
@@ -157,11 +157,11 @@ def test_full_opening_speed_with_friction_matches_flows(hold, extend):
         assert y[o + V] == pytest.approx(v, rel=1e-6)
         assert y[o + P1] == pytest.approx(p1, rel=1e-5)
         assert y[o + P2] == pytest.approx(p2, rel=1e-5)
-        if extend:      # model.md sec. 4 derived check: full-open extension about 0.24 m/s
+        if extend:      # docs/model.md sec. 12 derived check: full-open extension about 0.24 m/s
             assert v == pytest.approx(0.24, rel=0.05)
 
 
-# --- friction (model.md sec. 2: Simscape Translational Friction) ------------------------------
+# --- friction (docs/model.md sec. 6: Simscape Translational Friction) -------------------------
 
 @settings(deadline=None)
 @given(v=st.floats(-1.0, 1.0), coulomb=st.floats(0.0, 2000.0), ratio=st.floats(1.0, 3.0),
@@ -252,7 +252,7 @@ def test_coupled_platform_frequencies_match_modes():
 
 
 def test_natural_frequency_about_20_hz_for_one_tonne():
-    """model.md sec. 4 derived check: about 20 Hz at mid stroke for 1 t per cylinder at 1 GPa.
+    """docs/model.md sec. 12 derived check: about 20 Hz at mid stroke for 1 t per cylinder at 1 GPa.
     Linearised, independent cylinders, platform arranged so each diagonal mass is 1000 kg."""
     mp = Params().cylinder.piston_mass
     spacing = Params().platform.spacing
@@ -276,7 +276,7 @@ def test_natural_frequency_about_20_hz_for_one_tonne():
        p2=st.floats(-5e4, 2e7), xv=st.floats(-1.2, 1.2))
 def test_continuity_pointwise(x, v, p1, p2, xv):
     """At any state, each chamber's pressure rate satisfies continuity with the pressure-
-    dependent bulk modulus: ``V dp/dt / beta(p) + dV/dt = Q_in`` (model.md sec. 2), with
+    dependent bulk modulus: ``V dp/dt / beta(p) + dV/dt = Q_in`` (docs/model.md sec. 5), with
     ``dV1/dt = A1 v``, ``dV2/dt = -A2 v`` and ``Q_in`` the valve, leakage and relief flows."""
     k = pack(Params())
     y = np.zeros(N_STATE)
@@ -304,7 +304,7 @@ def test_continuity_pointwise(x, v, p1, p2, xv):
 def test_platform_mechanics_pointwise(state, force, coupled, cg):
     """The rods' accelerations solve ``M acc = F - G`` with the mass matrix and loads of the
     rigid beam's energies (:func:`rigid_beam`) and ``F = A1 p1 - A2 p2 - F_friction +
-    F_endstop + F_ext`` (model.md sec. 2)."""
+    F_endstop + F_ext`` (docs/model.md sec. 6)."""
     params = Params().replace(platform={"coupled": coupled, "cg_offset": cg})
     k = pack(params)
     y = np.zeros(N_STATE)
@@ -490,7 +490,7 @@ def test_orifice_laminar_near_zero():
 @pytest.mark.parametrize("gradient_ratio", [1.0, 0.7])
 def test_valve_rated_flow_per_edge(gradient_ratio):
     """At full opening and 5 bar across each open edge the default valve's turbulent flow is
-    16 L/min on the A side and m times that on the B side (model.md sec. 4). The laminar
+    16 L/min on the A side and m times that on the B side (docs/model.md sec. 11). The laminar
     regularisation takes (1 + (1 bar / 5 bar)^2)^(-1/4), 0.98 %, off that. Null leakage off so
     that each returned flow is one edge."""
     params = Params().replace(valve={"null_leakage": 0.0, "gradient_ratio": gradient_ratio})

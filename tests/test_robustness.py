@@ -7,6 +7,7 @@ import pytest
 
 from dtaas import Params, load_gains, load_scenario, simulate
 from dtaas.cli import main
+from dtaas.limit_cycle import LIMIT_SPEED
 from dtaas.metrics import result_metrics
 from dtaas.robustness import draw_plants, robustness_study
 
@@ -48,3 +49,97 @@ def test_robustness_command_writes_runs_summary_and_figure(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["runs"] == 2 and set(summary["summary"]) == {"pid", "smc", "asmc"}
     assert (out / "robustness.png").stat().st_size > 10_000
+
+
+def test_summary_counts_limit_cycles_apart_and_never_ranks_them_best():
+    from dtaas.robustness import summarise
+    values = {"pid": {"front": [1.0, 2.0, 3.0, None], "rear": [1.0, 1.0, 1.0, 1.0]},
+              "asmc": {"front": [2.0, 0.5, 0.1, 1.0], "rear": [2.0, 2.0, 2.0, 2.0]}}
+    cycles = {"pid": {"front": [False, True, False, None], "rear": [False] * 4},
+              "asmc": {"front": [False] * 4, "rear": [False, False, True, False]}}
+    s = summarise(values, cycles, ("pid", "asmc"))
+    assert s["pid"]["front"]["limit_cycles"] == 1 and s["pid"]["rear"]["limit_cycles"] == 0
+    assert s["asmc"]["rear"]["limit_cycles"] == 1
+    # healthy: run 1 of the PID (its front cycles) is left out, on both of its rods
+    assert s["pid"]["front"]["max"] == 3.0 and s["pid"]["front"]["median"] == 2.0
+    assert s["pid"]["front"]["max_all"] == 3.0 and s["pid"]["front"]["median_all"] == 2.0
+    # the ASMC's run 2 (its rear cycles) is left out of its front's healthy statistics
+    assert s["asmc"]["front"]["median"] == 1.0 and s["asmc"]["front"]["median_all"] == 0.75
+    assert s["pid"]["front"]["without_value"] == 1
+    # front: run 0 the PID; run 1 the PID cycles: the ASMC; run 2 the ASMC cycles (on its
+    # rear): the PID, though the ASMC's front error is smaller; run 3 no PID value: the ASMC
+    assert s["pid"]["front"]["best_share"] == 2 / 4 and s["asmc"]["front"]["best_share"] == 2 / 4
+    # rear: the PID's 1.0 beats 2.0 except in run 1, where its front cycles
+    assert s["pid"]["rear"]["best_share"] == 3 / 4 and s["asmc"]["rear"]["best_share"] == 1 / 4
+
+
+def test_a_controller_in_a_limit_cycle_is_counted_by_the_study():
+    """A PID with twenty times the paper's gain cycles on every plant; its runs are counted,
+    and it is never the best on a plant, though its error would be the smallest."""
+    import copy
+
+    from dtaas.control.gains import GainSet
+    values = copy.deepcopy(load_gains("paper").values)
+    values["pid"].update(kp=4.0, kd=0.0)
+    sc = load_scenario("step-disturbance", P)
+    runs = 3
+    study = robustness_study(sc, ("pid", "smc"), runs=runs, seed=1,
+                             gains=GainSet("hot", values), base=P, workers=1)
+    pid, smc = study["summary"]["pid"], study["summary"]["smc"]
+    cycling = [any(study["limit_cycles"]["pid"][cyl][i] for cyl in ("front", "rear"))
+               for i in range(runs)]
+    assert 1 <= sum(cycling) < runs              # the hot PID cycles on some drawn plants
+    for cyl in ("front", "rear"):
+        verdicts = study["limit_cycles"]["pid"][cyl]
+        assert pid[cyl]["limit_cycles"] == sum(verdicts) and smc[cyl]["limit_cycles"] == 0
+        for v, speed in zip(verdicts, study["oscillation"]["pid"][cyl]):
+            assert v == (speed > LIMIT_SPEED * 1e3)
+        healthy = [v for v, c in zip(study["values"]["pid"][cyl], cycling) if not c]
+        assert pid[cyl]["max"] == max(healthy)
+        assert pid[cyl]["max_all"] == max(study["values"]["pid"][cyl])
+        assert pid[cyl]["best_share"] <= (runs - sum(cycling)) / runs
+
+
+def test_robustness_draws_around_the_params_file_and_says_so(tmp_path, capsys):
+    from dtaas.batch import PERTURBATIONS
+    plant = tmp_path / "heavy.toml"
+    plant.write_text("[platform]\nmass = 2500.0\n[fluid]\nbulk_modulus = 0.9e9\n")
+    runs = {}
+    for label, extra in (("nominal", []), ("file", ["--params", str(plant)])):
+        out = tmp_path / label
+        assert main(["robustness", "step", "--runs", "3", "--workers", "1", "--out", str(out)]
+                    + extra) == 0
+        lines = (out / "runs.csv").read_text().splitlines()
+        head = lines[0].split(",")
+        runs[label] = np.array([[float(x) for x in row.split(",")[:len(PERTURBATIONS) + 1]]
+                                for row in lines[1:]])
+        summary = json.loads((out / "summary.json").read_text())
+        shown = capsys.readouterr().out
+        assert summary["base_plant"] == ("nominal" if label == "nominal" else str(plant))
+        assert f"drawn around the base plant {summary['base_plant']}" in shown
+        mass = next(r for r in summary["ranges"] if r["parameter"] == "platform.mass")
+        base_mass = 2000.0 if label == "nominal" else 2500.0
+        assert (mass["kind"], mass["low"], mass["high"]) == ("scale", 0.75, 1.5)
+        assert (mass["from"], mass["to"]) == pytest.approx((0.75 * base_mass, 1.5 * base_mass))
+        assert f"{0.75 * base_mass:.4g} .. {1.5 * base_mass:.4g}" in shown
+        assert "limit cycles" in shown and "median all" in shown
+        assert "asmc_front_limit_cycle" in head and "asmc_front_oscillation_mm_s" in head
+        assert summary["summary"]["asmc"]["front"]["limit_cycles"] == 0
+        drawn = runs[label][:, head.index("platform.mass")]
+        assert np.all(drawn >= 0.75 * base_mass) and np.all(drawn <= 1.5 * base_mass)
+        bulk = runs[label][:, head.index("fluid.bulk_modulus")]
+        base_bulk = 1.0e9 if label == "nominal" else 0.9e9
+        assert np.all(bulk >= 0.7 * base_bulk) and np.all(bulk <= 1.7 * base_bulk)
+    assert not np.array_equal(runs["nominal"], runs["file"])
+    np.testing.assert_allclose(runs["file"][:, head.index("platform.mass")] / 2500.0,
+                               runs["nominal"][:, head.index("platform.mass")] / 2000.0,
+                               rtol=1e-12)          # the same seed, the same factors
+
+
+def test_a_base_plant_whose_draws_are_invalid_is_a_one_line_error(tmp_path, capsys):
+    plant = tmp_path / "cd.toml"
+    plant.write_text("[valve]\ndischarge_coefficient = 0.98\n")
+    assert main(["robustness", "step", "--runs", "20", "--workers", "1", "--out",
+                 str(tmp_path / "out")] + ["--params", str(plant)]) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("dtaas:")]
+    assert len(err) == 1 and "robustness plant" in err[0] and "discharge_coefficient" in err[0]

@@ -1,8 +1,8 @@
 """The tuning method (dtaas.tuning) and the shipped ``tuned`` gain set (docs/tuning.md).
 
 The margin code is checked against loops whose margins are known in closed form; the shipped
-gains are checked against every constraint they claim in their header: phase and gain margin
-on the design model, the chattering limit and the detuned-plant check.
+gains are checked against every constraint they claim in their header: stability, phase and
+gain margin on the linearised truth model, the chattering limit and the detuned-plant check.
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ from importlib import resources
 import numpy as np
 import pytest
 
+from dtaas import linear as L
 from dtaas import tuning as T
 from dtaas.control.gains import load_gains
 from dtaas.errors import InputError
@@ -23,6 +24,11 @@ from dtaas.scenario import builtin_names, load_scenario
 
 # ----------------------------------------------------------------- margins, hand-computed
 
+def _margins(response_of_z):
+    omega = L.frequency_grid(1e-3)
+    return L.margins_from_response(response_of_z(np.exp(1j * omega * 1e-3)), omega)
+
+
 @pytest.mark.parametrize("k", [0.2, 0.5, 1.0])
 def test_margins_of_integrator_with_one_delay(k):
     """``L = k z^-1 / (1 - z^-1)``: ``L(e^jt) = k / (e^jt - 1)``, phase ``-90 - t/2`` deg.
@@ -30,51 +36,34 @@ def test_margins_of_integrator_with_one_delay(k):
     Phase crossover at Nyquist with ``|L| = k/2``: GM = 20 log10(2/k). Gain crossover at
     ``2 sin(t/2) = k``: PM = 90 - asin(k/2) deg. (k = 1: PM 60 deg, GM 6.02 dB.)
     """
-    m = T.loop_margins(np.array([0.0, k]), np.array([1.0, -1.0]), 1e-3)
-    assert m.stable
-    assert m.gain_margin_db == pytest.approx(20 * math.log10(2 / k), abs=1e-6)
-    assert m.phase_margin_deg == pytest.approx(90 - math.degrees(math.asin(k / 2)), abs=1e-3)
-    assert m.crossover_rad_s == pytest.approx(2 * math.asin(k / 2) / 1e-3, rel=1e-4)
+    pm, gm, w_gc, _ = _margins(lambda z: k / (z - 1.0))
+    assert gm == pytest.approx(20 * math.log10(2 / k), abs=1e-6)
+    assert pm == pytest.approx(90 - math.degrees(math.asin(k / 2)), abs=1e-3)
+    assert w_gc == pytest.approx(2 * math.asin(k / 2) / 1e-3, rel=1e-4)
 
 
 @pytest.mark.parametrize("k", [0.2, 0.5])
 def test_margins_of_integrator_with_two_delays(k):
     """``L = k z^-2 / (1 - z^-1)``, phase ``-90 - 3t/2`` deg: the phase crosses -180 at
     ``t = pi/3`` where ``|L| = k``, so GM = -20 log10 k; PM = 90 - 3 asin(k/2) deg."""
-    m = T.loop_margins(np.array([0.0, 0.0, k]), np.array([1.0, -1.0]), 1e-3)
-    assert m.stable
-    assert m.gain_margin_db == pytest.approx(-20 * math.log10(k), abs=1e-5)
-    assert m.phase_margin_deg == pytest.approx(90 - 3 * math.degrees(math.asin(k / 2)),
-                                               abs=1e-3)
+    pm, gm, _, w_pc = _margins(lambda z: k / (z * (z - 1.0)))
+    assert gm == pytest.approx(-20 * math.log10(k), abs=1e-4)     # 2000-point grid
+    assert pm == pytest.approx(90 - 3 * math.degrees(math.asin(k / 2)), abs=1e-3)
+    assert w_pc == pytest.approx(math.pi / 3 / 1e-3, rel=1e-4)
 
 
-def test_margins_flag_an_unstable_loop():
-    """k = 1.5 in the two-delay loop: |L| > 1 at the phase crossover, poles outside."""
-    m = T.loop_margins(np.array([0.0, 0.0, 1.5]), np.array([1.0, -1.0]), 1e-3)
-    assert not m.stable and m.max_pole_radius > 1.0
-    assert not m.meets()
-
-
-def test_pid_design_loop_without_spool_is_the_hand_case():
-    """P-only PID on ``g/s`` with ZOH and the computation delay: ``L = kp g Ts z^-2/(1-z^-1)``."""
-    op = T.operating_points()[0]
-    kp = 2.0                                        # V/mm
-    vals = {"kp": kp, "ki": 0.0, "kd": 0.0, "derivative_filter": 0.01}
-    num, den = T.design_loop("pid", vals, op, spool=False)
-    k = kp * 1e3 * op.flow_gain * 1e-3
-    m = T.loop_margins(num, den, 1e-3)
-    assert m.gain_margin_db == pytest.approx(-20 * math.log10(k), abs=1e-4)
-    # the spool lag only removes phase
-    m_spool = T.loop_margins(*T.design_loop("pid", vals, op), 1e-3)
-    assert m_spool.phase_margin_deg < m.phase_margin_deg
-    assert m_spool.gain_margin_db < m.gain_margin_db
-
-
-def test_smc_design_loop_does_not_depend_on_the_flow_gain():
-    """The SMC divides by its own g, which cancels the plant's at the operating point."""
-    vals = load_gains("paper").values["smc"]
-    ms = [T.loop_margins(*T.design_loop("smc", vals, op), 1e-3) for op in T.operating_points()]
-    assert max(m.phase_margin_deg for m in ms) - min(m.phase_margin_deg for m in ms) < 1e-9
+def test_margins_of_a_resonance_read_the_gain_margin_at_the_peak():
+    """An integrator with a lightly damped mode at 100 rad/s: the first crossover sets the
+    phase margin, the peak's phase crossover the gain margin (a lower one: |L| > 1 there)."""
+    ts, w0, zeta, k = 1e-3, 100.0, 0.02, 10.0
+    p0 = np.exp(complex(-zeta * w0, w0 * math.sqrt(1 - zeta ** 2)) * ts)
+    # resonance scaled to unit gain at DC
+    res = lambda z: abs(1 - p0) ** 2 / ((z - p0) * (z - np.conj(p0)))       # noqa: E731
+    pm, gm, w_gc, w_pc = _margins(lambda z: k * ts / (z - 1.0) * res(z))
+    assert w_gc == pytest.approx(k, rel=0.05) and pm > 60.0
+    peak = k / w0 / (2 * zeta)                        # |L| at the resonance: 2.5
+    assert w_pc == pytest.approx(w0, rel=0.02)
+    assert gm == pytest.approx(20 * math.log10(peak), abs=0.3)
 
 
 def test_surface_slopes_of_the_smc_are_the_two_boundary_layer_slopes():
@@ -98,20 +87,18 @@ def test_surface_slopes_of_the_asmc_grow_with_the_power_rate_term():
     assert all(slopes[a] < slopes[b] for a, b in zip(xs[1:], xs[2:]))
 
 
-def test_asmc_margins_are_the_worst_over_the_sliding_variable():
-    """The worst point of the |s| range is what design_margins reports."""
+def test_asmc_margins_are_the_worst_over_points_slopes_and_composite_gains():
+    """design_margins reports the worst phase margin at composite gain 1 and the worst
+    stability and gain margin over both ends of the composite's range."""
     vals = load_gains("paper").values["asmc"]
     worst, each = T.design_margins("asmc", vals)
-    assert worst.phase_margin_deg == min(e.margins.phase_margin_deg for e in each)
-    at_phi = T.loop_margins(*T.design_loop("asmc", vals, T.operating_points()[0]), 1e-3)
-    assert worst.phase_margin_deg <= at_phi.phase_margin_deg
-
-
-def test_operating_points_match_the_derived_full_speed():
-    """model.md sec. 4: full-open extension speed about 0.24 m/s; g = k_vs v_full."""
-    for op in T.operating_points():
-        assert 0.2 < op.full_speed < 0.27
-        assert op.flow_gain == pytest.approx(op.slope * op.full_speed)
+    gains = {e.composite_gain for e in each}
+    assert gains == {1.0, L.dead_zone_composite_gain_range(vals, Params())[1]}
+    assert {e.op for e in each} == set(L.operating_points())
+    assert worst.phase_margin_deg == min(e.margins.phase_margin_deg for e in each
+                                         if e.composite_gain == 1.0)
+    assert worst.gain_margin_db == min(e.margins.gain_margin_db for e in each)
+    assert worst.stable == all(e.margins.stable for e in each)
 
 
 # ------------------------------------------------------------------ the shipped gain set
@@ -125,7 +112,8 @@ def test_tuned_file_states_method_command_date_and_constraints():
     text = resources.files("dtaas").joinpath("data", "gains", "tuned.toml").read_text("utf-8")
     header = "\n".join(line for line in text.splitlines() if line.startswith("#"))
     for needle in ("Method: differential evolution", "Regenerate: python -m dtaas.tuning",
-                   "Date: 20", "Constraints met: PM >= 45 deg and GM >= 6 dB"):
+                   "Date: 20", "Constraints met: stable, PM >= 45 deg and GM >= 6 dB on the "
+                   "linearised truth model"):
         assert needle in header, needle
     assert "VIOLATED" not in header
     assert tomllib.loads(text)["description"].startswith("tuned gains")
@@ -146,12 +134,12 @@ def test_smc_k2_and_k3_are_tied(tuned):
 
 
 @pytest.mark.parametrize("controller", T.CONTROLLERS)
-def test_tuned_gains_meet_margins_on_the_design_model(tuned, controller):
+def test_tuned_gains_meet_margins_on_the_truth_model(tuned, controller):
     worst, each = T.design_margins(controller, tuned.values[controller])
-    if controller == "pid":                         # both cylinders, extend and retract
-        assert len(each) == 4
-    else:                                           # the |s| range up to valve saturation
-        assert len(each) > 10 and min(e.surface_mm for e in each) == 0.0
+    if controller == "pid":                         # every operating point
+        assert len(each) == 8
+    else:                                           # and the |s| range up to saturation
+        assert len(each) > 16 and min(e.surface_mm for e in each) == 0.0
     assert worst.stable
     assert worst.phase_margin_deg >= T.PM_MIN_DEG
     assert worst.gain_margin_db >= T.GM_MIN_DB
@@ -179,9 +167,20 @@ def test_margin_constraint_rejects_a_high_gain_pid():
     assert ev.cost >= T.INFEASIBLE_BASE
 
 
+def test_margin_constraint_sees_the_load_resonance():
+    """kd = 0.0049 V s/mm: on a design model without the hydraulic resonance this PID had
+    92 deg and 25 dB; its derivative lifts the loop at the 20 Hz platform mode of the truth
+    model, where the gain margin falls below 6 dB."""
+    x = {"kp": 0.18, "ki": 0.028, "kd": 0.0049, "velocity_feedforward": 0.039}
+    ev = T.evaluate("pid", x)
+    assert not ev.simulated and "gain margin" in ev.violations
+    assert ev.margins.phase_margin_deg > 80.0
+    assert ev.margins.phase_crossover_rad_s > 100.0            # at the resonance
+
+
 def test_chattering_limit_rejects_a_sharp_dead_zone_inverse(tuned):
     """A hard-switched dead-zone inverse (width 0.01 V) jumps across the 2.7 V band on the
-    sensor noise (paper-errata.md): the chattering check must catch it."""
+    sensor noise (docs/paper-deviations.md): the chattering check must catch it."""
     values = {s: dict(v) for s, v in tuned.values.items()}
     values["asmc"]["dead_zone_width"] = 0.01
     gs = type(tuned)("sharp", values)
@@ -195,9 +194,9 @@ def test_detuned_check_rejects_a_loop_that_relies_on_the_nominal_plant():
     """A PID with little integral action meets the margins and settles on the nominal plant,
     but stalls outside the 2 mm band in the 30 % wider dead zone (and doubled friction) of
     the detuned plant: only the detuned check catches it."""
-    x = {"kp": 0.18, "ki": 0.028, "kd": 0.0049, "velocity_feedforward": 0.039}
+    x = {"kp": 0.18, "ki": 0.028, "kd": 0.001, "velocity_feedforward": 0.039}
     ev = T.evaluate("pid", x, scenarios=T.tuning_scenarios()[:1])
-    assert ev.simulated and ev.margins.meets()
+    assert ev.simulated and ev.margins.meets(T.PM_MIN_DEG, T.GM_MIN_DB)
     assert ev.violations and all("detuned not settled" in k for k in ev.violations), \
         ev.violations
     det = ev.detuned["tune-step"]
@@ -257,3 +256,19 @@ def test_tune_runs_its_budget_and_is_deterministic(monkeypatch):
     assert any("10 evaluations" in line for line in lines), lines
     for key, lo, hi, _ in T.SEARCH_SPACE["smc"]:
         assert lo * 0.999 <= a[key] <= hi * 1.001
+
+
+@pytest.mark.slow
+def test_the_regenerate_command_reproduces_the_shipped_gain_file(tmp_path):
+    """The command in tuned.toml's header writes tuned.toml again, line for line but the
+    date (about 8 minutes on two cores)."""
+    import shlex
+    text = resources.files("dtaas").joinpath("data", "gains", "tuned.toml").read_text("utf-8")
+    command = next(line for line in text.splitlines() if line.startswith("# Regenerate: "))
+    argv = shlex.split(command.removeprefix("# Regenerate: "))
+    assert argv[:3] == ["python", "-m", "dtaas.tuning"]
+    out = tmp_path / "tuned.toml"
+    argv[argv.index("--write") + 1] = str(out)
+    assert T._main(argv[3:]) == 0
+    strip = lambda s: [ln for ln in s.splitlines() if not ln.startswith("# Date: ")]  # noqa: E731
+    assert strip(out.read_text("utf-8")) == strip(text)

@@ -33,8 +33,10 @@ from dtaas.params import Params, group_classes, load_params
 from dtaas.plant.layout import CYLINDERS, DISTURBANCE_CHANNELS
 from dtaas.scenario import builtin_names, load_scenario
 
-# A warning while loading (e.g. a numpy overflow while sampling a reference) is a failure too.
-pytestmark = pytest.mark.filterwarnings("error")
+# A warning while loading (e.g. a numpy overflow while sampling a reference) is a failure too;
+# the plausibility warnings of valid values are tested in tests/test_plausibility.py.
+pytestmark = [pytest.mark.filterwarnings("error"),
+              pytest.mark.filterwarnings("ignore::dtaas.params.PlausibilityWarning")]
 
 NAN, INF = math.nan, math.inf
 DELETE = object()                       # marker: remove the key at this path
@@ -257,6 +259,13 @@ PARAM_CASES = [
      ["relief_pressure", "1e+07 Pa"]),
     ("centre of gravity outside", {"platform": {"cg_offset": 0.9}}, ["cg_offset = 0.9",
                                                                     "spacing/2 = 0.8"]),
+    ("platform too heavy", {"platform": {"mass": 20000.0}},
+     ["cannot hold the static load", "front rod", "platform.mass = 20000 kg",
+      "supply.supply_pressure = 1.6e+07 Pa", "cylinder.bore = 0.08 m"]),
+    ("supply too low for the load", {"supply": {"supply_pressure": 2.0e6}},
+     ["cannot hold the static load", "supply.supply_pressure = 2e+06 Pa"]),
+    ("bore too small for the load", {"cylinder": {"bore": 0.03, "rod": 0.02}},
+     ["cannot hold the static load", "cylinder.bore = 0.03 m"]),
 ]
 
 
@@ -472,8 +481,6 @@ def test_unknown_scenario_name():
 GAIN_CASES = [
     ("unknown table", [(("mpc",), {"horizon": 10})], ["unknown table [mpc]", "allowed"]),
     ("unknown key", [(("pid", "kq"), 0.1)], ["unknown key pid.kq", "allowed"]),
-    ("missing key", [(("pid", "kp"), DELETE)], ["missing key pid.kp", "[V/mm]"]),
-    ("missing table", [(("smc",), DELETE)], ["missing table [smc]"]),
     ("number for table", [(("pid",), 1.0)], ["[pid] must be a table", "got 1.0"]),
     ("string for number", [(("pid", "kp"), "0.19")], ["pid.kp = '0.19'", "> 0", "[V/mm]"]),
     ("list for number", [(("pid", "kp"), [0.19])], ["pid.kp = [0.19]"]),
@@ -704,11 +711,17 @@ def params_oracle(data: Any) -> bool:
                 return False
             merged[table][key] = v
     s, c, v, p = merged["supply"], merged["cylinder"], merged["valve"], merged["platform"]
-    return (s["tank_pressure"] < s["supply_pressure"] < s["relief_pressure"]
+    if not (s["tank_pressure"] < s["supply_pressure"] < s["relief_pressure"]
             and c["rod"] < c["bore"]
             and -v["command_limit"] < v["deadzone_lower"] < 0 < v["deadzone_upper"]
             < v["command_limit"]
-            and abs(p["cg_offset"]) < p["spacing"] / 2)
+            and abs(p["cg_offset"]) < p["spacing"] / 2):
+        return False
+    # each rod's static load (M (1/2 +- e/l1) + mp) g below A1 ps - A2 pt
+    a1, a2 = math.pi / 4 * c["bore"] ** 2, math.pi / 4 * (c["bore"] ** 2 - c["rod"] ** 2)
+    share = 0.5 + abs(p["cg_offset"]) / p["spacing"]
+    load = (p["mass"] * share + c["piston_mass"]) * p["gravity"]
+    return load < a1 * s["supply_pressure"] - a2 * s["tank_pressure"]
 
 
 def _mutate_params(draw, data: dict) -> None:
@@ -789,17 +802,17 @@ def test_property_parameter_files(fuzz_dir, data):
 # --- gains ----------------------------------------------------------------------------------
 
 def gains_oracle(data: dict) -> bool:
-    """Is this gain file valid? From the schema: units, ranges, every key present."""
+    """Is this gain file valid? From the schema: units, ranges; missing keys are the paper's."""
     if set(data) - set(SCHEMA) - {"description", "method"}:
         return False
     if any(not isinstance(data[k], str) for k in ("description", "method") if k in data):
         return False
     for section, schema in SCHEMA.items():
-        table = data.get(section)
-        if not isinstance(table, dict) or set(table) != set(schema):
+        table = data.get(section, {})
+        if not isinstance(table, dict) or set(table) - set(schema):
             return False
-        for key, spec in schema.items():
-            v = table[key]
+        for key, v in table.items():
+            spec = schema[key]
             if spec.boolean:
                 if not isinstance(v, bool):
                     return False
@@ -873,7 +886,7 @@ def test_property_gain_files(fuzz_dir, data):
     _count("gains", msg is not None)
     if valid:
         assert msg is None, f"valid gains rejected: {msg}"
-        assert result.values == {s: data[s] for s in SCHEMA}
+        assert result.values == {s: {**GAINS_PAPER[s], **data.get(s, {})} for s in SCHEMA}
     else:
         assert msg is not None, f"invalid gains accepted silently: {data!r}"
 

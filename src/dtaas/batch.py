@@ -13,8 +13,9 @@ scenario, controller, plant and design parameters, gains and noise seed), never 
 worker ran it or in which order, so a batch gives bit for bit the same numbers with one
 worker or many (tests/test_batch.py).
 
-:func:`perturbed_params` draws a plant for Monte Carlo robustness studies within the ranges
-of model.md sec. 4.
+:func:`perturbed_params` draws a plant for Monte Carlo robustness studies around a base
+plant, within the relative ranges :data:`PERTURBATIONS` (docs/model.md sec. 13 around the
+nominal plant; :func:`perturbation_table` lists them for a base).
 """
 
 from __future__ import annotations
@@ -31,8 +32,10 @@ from typing import Any, Callable, Iterable, NamedTuple, Sequence
 import numpy as np
 
 from .control.gains import BUILTIN, GainSet, load_gains
+from .limit_cycle import result_limit_cycle
 from .metrics import result_metrics
-from .params import Params
+from .params import Params, params_from_dict
+from .plant.layout import CYLINDERS
 from .scenario import Scenario, builtin_names, load_scenario
 from .simulate import simulate
 
@@ -54,45 +57,82 @@ class Job(NamedTuple):
 
 
 # --- Monte Carlo draws ----------------------------------------------------------------------
-# (table, key): (low, high), the robustness ranges of model.md sec. 4, drawn uniformly.
-PERTURBATION_RANGES: dict[tuple[str, str], tuple[float, float]] = {
-    ("fluid", "density"): (850.0, 900.0),                     # kg/m^3
-    ("fluid", "bulk_modulus"): (0.7e9, 1.7e9),                # Pa
-    ("supply", "supply_pressure"): (10.0e6, 21.0e6),          # Pa (relief follows, below)
-    ("cylinder", "dead_volume_cap"): (1.0e-4, 5.0e-4),        # m^3
-    ("cylinder", "dead_volume_rod"): (1.0e-4, 5.0e-4),        # m^3
-    ("cylinder", "internal_leakage"): (0.0, 1.0e-12),         # m^3/(s Pa)
-    ("valve", "discharge_coefficient"): (0.6, 0.7),           # -
-    ("valve", "gradient_ratio"): (0.5, 1.0),                  # -
-    ("valve", "deadzone_lower"): (-2.0, -0.5),                # V
-    ("valve", "deadzone_upper"): (0.5, 2.0),                  # V
-    ("valve", "spool_frequency"): (10.0, 60.0),               # Hz
-    ("platform", "mass"): (1500.0, 3000.0),                   # kg
-    ("platform", "cg_offset"): (0.0, 0.3),                    # m
-    ("friction", "coulomb"): (300.0, 2000.0),                 # N
-}
-RATED_FLOW_SCALE = (0.5, 2.0)   # valve rated flow 8-32 L/min around the nominal 16 L/min
+class Perturbation(NamedTuple):
+    """How a robustness draw sets one parameter around the base plant: ``kind`` "scale":
+    base x factor, the factor uniform in [low, high] [-]; "offset": base + offset, the offset
+    uniform in [low, high] in the parameter's unit (for quantities whose base can be 0)."""
+    table: str
+    key: str
+    kind: str
+    low: float
+    high: float
+
+
+# The robustness ranges of docs/model.md sec. 13, relative to the base plant, in drawn order.
+# Each factor is the former absolute range over the nominal value, so around the nominal
+# plant the draws cover the ranges of docs/model.md (in brackets).
+PERTURBATIONS: tuple[Perturbation, ...] = (
+    Perturbation("fluid", "density", "scale", 850.0 / 870.0, 900.0 / 870.0),   # [850, 900]
+    Perturbation("fluid", "bulk_modulus", "scale", 0.7, 1.7),                  # [0.7, 1.7] GPa
+    Perturbation("supply", "supply_pressure", "scale", 10.0 / 16.0, 21.0 / 16.0),  # [10, 21] MPa
+    Perturbation("cylinder", "dead_volume_cap", "scale", 0.4, 2.0),            # [0.1, 0.5] L
+    Perturbation("cylinder", "dead_volume_rod", "scale", 0.4, 2.0),            # [0.1, 0.5] L
+    Perturbation("cylinder", "internal_leakage", "scale", 0.0, 5.0),           # [0, 1e-12]
+    Perturbation("valve", "discharge_coefficient", "scale", 0.6 / 0.65, 0.7 / 0.65),  # [0.6, 0.7]
+    Perturbation("valve", "gradient_ratio", "scale", 0.5, 1.0),                # [0.5, 1]
+    Perturbation("valve", "deadzone_lower", "scale", 0.5 / 1.5, 2.0 / 1.5),    # [-2, -0.5] V
+    Perturbation("valve", "deadzone_upper", "scale", 0.5 / 1.2, 2.0 / 1.2),    # [0.5, 2] V
+    Perturbation("valve", "spool_frequency", "scale", 0.5, 3.0),               # [10, 60] Hz
+    Perturbation("platform", "mass", "scale", 0.75, 1.5),                      # [1500, 3000] kg
+    Perturbation("platform", "cg_offset", "offset", -0.2, 0.1),                # [0, 0.3] m
+    Perturbation("friction", "coulomb", "scale", 300.0 / 800.0, 2000.0 / 800.0),  # [300, 2000] N
+    Perturbation("valve", "port_area", "scale", 0.5, 2.0),   # rated flow [8, 32] L/min
+)
+
+
+def perturbation_table(base: Params | None = None) -> list[dict[str, Any]]:
+    """The ranges drawn around ``base`` (None: nominal), one row per parameter in the order
+    drawn: ``parameter`` (table.key), ``unit``, ``kind``, ``low``, ``high`` (factor [-] or
+    offset [unit]), ``base`` and the resulting absolute range ``from``, ``to`` [unit]. The
+    relief pressure is not drawn: it keeps its ratio to the drawn supply pressure."""
+    base = base or Params()
+    rows = []
+    for p in PERTURBATIONS:
+        group = getattr(base, p.table)
+        value = getattr(group, p.key)
+        ends = sorted(_perturbed(p, value, x) for x in (p.low, p.high))
+        rows.append({"parameter": f"{p.table}.{p.key}",
+                     "unit": type(group).__dataclass_fields__[p.key].metadata["unit"],
+                     "kind": p.kind, "low": p.low, "high": p.high, "base": value,
+                     "from": ends[0], "to": ends[1]})
+    return rows
+
+
+def _perturbed(p: Perturbation, base: float, draw: float) -> float:
+    return base * draw if p.kind == "scale" else base + draw
 
 
 def perturbed_params(base: Params | None = None,
                      rng: np.random.Generator | int | None = None) -> Params:
-    """A plant drawn uniformly within the robustness ranges of model.md sec. 4.
+    """A plant drawn uniformly within :data:`PERTURBATIONS` around ``base`` (None: nominal).
 
-    Every entry of :data:`PERTURBATION_RANGES` is drawn, and the valve port area is scaled
-    by a factor in :data:`RATED_FLOW_SCALE` (the rated flow). The port relief keeps its
-    nominal ratio to the supply pressure (17.5 / 16), so that a high supply stays below it.
-    Everything else (geometry, sensors, simulation settings) is taken from ``base``. The
-    draws come in a fixed order from ``rng`` (a Generator or a seed), so a seed gives a plant.
+    Every entry is drawn, in a fixed order from ``rng`` (a Generator or a seed), so a seed
+    gives a plant. The port relief keeps its ratio to the supply pressure in ``base``, so
+    that a high supply stays below it; scale factors keep each value's sign (the dead-zone
+    breakpoints stay on their side of zero). Everything else (geometry, sensors, simulation
+    settings) is taken from ``base``. A draw that is not a valid plant (a range that crosses
+    an allowed bound for this base) raises :class:`InputError` naming the parameter.
     """
     base = base or Params()
     rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     changes: dict[str, dict[str, float]] = {}
-    for (table, key), (lo, hi) in PERTURBATION_RANGES.items():
-        changes.setdefault(table, {})[key] = float(rng.uniform(lo, hi))
-    changes["valve"]["port_area"] = base.valve.port_area * float(rng.uniform(*RATED_FLOW_SCALE))
+    for p in PERTURBATIONS:
+        value = _perturbed(p, getattr(getattr(base, p.table), p.key),
+                           float(rng.uniform(p.low, p.high)))
+        changes.setdefault(p.table, {})[p.key] = value
     ratio = base.supply.relief_pressure / base.supply.supply_pressure
     changes["supply"]["relief_pressure"] = changes["supply"]["supply_pressure"] * ratio
-    return base.replace(**changes)
+    return params_from_dict(changes, base=base, where="plant drawn around the base plant")
 
 
 # --- running --------------------------------------------------------------------------------
@@ -128,15 +168,18 @@ def _resolve_gains(gains: str | os.PathLike | GainSet) -> GainSet:
 
 
 def run_job(job: Job | Sequence[Any], arrays: bool = False) -> dict[str, Any]:
-    """Run one job in this process: ``{"metrics": ..., "error": None, ...}``.
+    """Run one job in this process: ``{"metrics": ..., "limit_cycle": ..., "error": None, ...}``.
 
-    A job that cannot run (bad input, a failing simulation) gives ``"error"``: a one-line
-    message, and ``"metrics"``: None, instead of stopping the batch.
+    ``"limit_cycle"`` is, per cylinder, ``{"oscillation_mm_s": ..., "limit_cycle": ...}``: the
+    sustained rod oscillation while the reference holds [mm/s] (None: no hold long enough to
+    judge) and whether it is a limit cycle (:func:`dtaas.limit_cycle.limit_cycle`). A job that
+    cannot run (bad input, a failing simulation) gives ``"error"``: a one-line message, and
+    ``"metrics"`` and ``"limit_cycle"``: None, instead of stopping the batch.
     """
     job = Job(*job)
     out: dict[str, Any] = {"scenario": getattr(job.scenario, "name", str(job.scenario)),
                            "controller": job.controller, "seed": job.seed, "error": None,
-                           "metrics": None}
+                           "metrics": None, "limit_cycle": None}
     try:
         params = job.params or Params()
         scenario = _resolve_scenario(job.scenario, params)
@@ -145,6 +188,11 @@ def run_job(job: Job | Sequence[Any], arrays: bool = False) -> dict[str, Any]:
                           design_params=job.design_params, seed=job.seed)
         out["gains"], out["seed"] = result.gains, result.seed
         out["metrics"] = result_metrics(result)
+        lc = result_limit_cycle(result)
+        out["limit_cycle"] = {cyl: {"oscillation_mm_s": None if np.isnan(lc.speed[i])
+                                    else float(lc.speed[i] * 1e3),
+                                    "limit_cycle": bool(lc.cycling[i])}
+                              for i, cyl in enumerate(CYLINDERS)}
         if arrays:
             out["arrays"] = {name: getattr(result, name) for name in ARRAY_FIELDS}
     except Exception as err:      # noqa: BLE001 - one bad draw must not stop a Monte Carlo
@@ -257,5 +305,5 @@ def _print_progress(done: int, total: int) -> None:
           flush=True)
 
 
-__all__ = ["ARRAY_FIELDS", "Job", "PERTURBATION_RANGES", "RATED_FLOW_SCALE", "available_cores",
-           "perturbed_params", "run_batch", "run_job"]
+__all__ = ["ARRAY_FIELDS", "Job", "PERTURBATIONS", "Perturbation", "available_cores",
+           "perturbation_table", "perturbed_params", "run_batch", "run_job"]

@@ -1,11 +1,15 @@
 """The ``dtaas`` command: thin wrappers over the library.
 
-Bad input (files, parameters, folders) ends with a one-line message and exit code 2.
+Bad input (files, parameters, folders) ends with a one-line message and exit code 2; a
+``run``, ``compare`` or ``report`` in which a controller raised faults writes its results and
+ends with exit code 3 (docs/outputs.md).
 """
 
 from __future__ import annotations
 
+import functools
 import sys
+import warnings
 from pathlib import Path
 
 import click
@@ -13,9 +17,10 @@ import click
 from ._numba_cache import loop_is_compiled
 from .control.gains import load_gains
 from .errors import InputError, SimulationError
-from .experiment import (CONTROLLERS, OutputFolder, comparison_table, metrics_document,
-                         run_controllers, write_scenario_files)
-from .params import Params, load_params
+from .experiment import (CONTROLLERS, FAULT_MEANING, Inputs, OutputFolder, comparison_table,
+                         describe_inputs, fault_lines, metrics_document, run_controllers,
+                         write_scenario_files)
+from .params import Params, PlausibilityWarning, load_params
 from .scenario import builtin_names, load_scenario
 
 
@@ -64,22 +69,38 @@ def scenarios() -> None:
                        f"{sc.description}")
 
 
+FAULTS_RAISED = 3   # exit code: the results are written, but a controller raised faults
+
+
+def _faults_exit_code(lines: list[str]) -> int:
+    """Print the faults raised (``fault_lines``) and say so on stderr; the exit code."""
+    if not lines:
+        return 0
+    click.echo("\n" + "\n".join(lines) + f"\n({FAULT_MEANING})")
+    _progress(f"dtaas: controllers raised faults ({len(lines)} listed with the results); "
+              f"exit code {FAULTS_RAISED}")
+    return FAULTS_RAISED
+
+
 def _compare(scenario: str, controllers, out: Path, params_file, gains: str,
-             overwrite: bool) -> None:
+             overwrite: bool) -> int:
     params = load_params(params_file)
     gain_set = load_gains(gains)
     sc = load_scenario(scenario, params)
     folder = OutputFolder(out, overwrite)
     results = run_controllers(sc, controllers, params=params, gains=gain_set,
                               progress=_progress)
-    doc = metrics_document(sc, results)
+    doc = metrics_document(sc, results, Inputs(scenario, params_file, gains))
     with folder as stage:
         written = write_scenario_files(stage, sc, results, doc)
     window = sc.paper_window()
-    click.echo(f"\n{sc.name} ({sc.paper_figure}), gains '{gain_set.name}', metrics over window "
+    figure = f" ({sc.paper_figure})" if sc.paper_figure else ""
+    click.echo(f"\n{sc.name}{figure}, {describe_inputs(doc['provenance'])}, metrics over window "
                f"'{window.name}' from {min(window.start):g} s to {window.stop:g} s\n")
     click.echo(comparison_table(doc))
+    code = _faults_exit_code(fault_lines(doc))
     click.echo(f"\nwrote {', '.join(written)} to {out}")
+    return code
 
 
 @cli.command()
@@ -87,10 +108,13 @@ def _compare(scenario: str, controllers, out: Path, params_file, gains: str,
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Output folder [default: results/SCENARIO].")
 @common_options
-def compare(scenario: str, out: Path | None, params_file, gains: str, overwrite: bool) -> None:
-    """Run PID, SMC and ASMC on SCENARIO (a built-in name or a scenario file)."""
-    _compare(scenario, CONTROLLERS, out or Path("results") / Path(scenario).stem, params_file,
-             gains, overwrite)
+def compare(scenario: str, out: Path | None, params_file, gains: str, overwrite: bool) -> int:
+    """Run PID, SMC and ASMC on SCENARIO (a built-in name or a scenario file).
+
+    Exit code 3 if a controller raised faults (listed under the table; docs/outputs.md).
+    """
+    return _compare(scenario, CONTROLLERS, out or Path("results") / Path(scenario).stem,
+                    params_file, gains, overwrite)
 
 
 @cli.command()
@@ -101,10 +125,10 @@ def compare(scenario: str, out: Path | None, params_file, gains: str, overwrite:
               help="Output folder [default: results/SCENARIO-CONTROLLER].")
 @common_options
 def run(scenario: str, controller: str, out: Path | None, params_file, gains: str,
-        overwrite: bool) -> None:
-    """Run one controller on SCENARIO."""
-    _compare(scenario, (controller,), out or Path("results") / f"{Path(scenario).stem}-"
-             f"{controller}", params_file, gains, overwrite)
+        overwrite: bool) -> int:
+    """Run one controller on SCENARIO (exit code 3 if it raised faults)."""
+    return _compare(scenario, (controller,), out or Path("results") / f"{Path(scenario).stem}-"
+                    f"{controller}", params_file, gains, overwrite)
 
 
 @cli.command()
@@ -148,10 +172,12 @@ def _integrator(params: Params) -> str:
 @common_options
 def robustness(scenario: str, runs: int, seed: int, workers, out: Path | None, params_file,
                gains: str, overwrite: bool) -> None:
-    """Monte Carlo study: PID, SMC and ASMC on the same perturbed plants (model.md ranges)."""
+    """Monte Carlo study: PID, SMC and ASMC on the same plants drawn around the --params plant
+    (ranges relative to it, dtaas.batch.PERTURBATIONS)."""
     import json
 
     from .experiment import text_table
+    from .limit_cycle import RULE
     from .plotting import robustness_figure, save
     from .robustness import robustness_study, runs_table
     base = load_params(params_file)
@@ -164,21 +190,34 @@ def robustness(scenario: str, runs: int, seed: int, workers, out: Path | None, p
                              workers=workers, progress=lambda d, n: click.echo(
                                  f"\r{d}/{n} runs", nl=d == n, err=True))
     fmt = lambda v: "-" if v is None else f"{v:.4g}"  # noqa: E731
-    rows = [[c, cyl, fmt(m["median"]), fmt(m["p90"]), fmt(m["max"]), str(m["without_value"]),
-             f"{100 * m['best_share']:.0f} %"]
+    rows = [[c, cyl, str(m["limit_cycles"])] + [fmt(m[k]) for k in (
+             "median", "p90", "max", "median_all", "p90_all", "max_all")]
+            + [str(m["without_value"]), f"{100 * m['best_share']:.0f} %"]
             for c, per in study["summary"].items() for cyl, m in per.items()]
+    ranges = [[r["parameter"], r["kind"], f"{r['low']:.4g}", f"{r['high']:.4g}",
+               f"{r['base']:.4g}", f"{r['from']:.4g} .. {r['to']:.4g}", r["unit"]]
+              for r in study["ranges"]]
+    plant = str(params_file) if params_file else "nominal"
+    rule = (f"{RULE}; median, p90, max: over the healthy runs (no limit cycle on either rod); "
+            f"'all': over every run")
     with folder as stage:
         cols, data = runs_table(study)
         (stage / "runs.csv").write_text("\n".join(",".join(map(str, r)) for r in [cols] + data)
                                         + "\n", encoding="utf-8")
-        summary = {k: study[k] for k in ("scenario", "metric", "runs", "seed", "gains",
-                                         "summary", "errors")}
+        summary = {k: study[k] for k in ("scenario", "metric", "runs", "seed", "gains")}
+        summary.update(base_plant=plant, ranges=study["ranges"], limit_cycle_rule=rule,
+                       summary=study["summary"], errors=study["errors"])
         (stage / "summary.json").write_text(json.dumps(summary, indent=2) + "\n",
                                             encoding="utf-8")
         save(robustness_figure(study), stage / "robustness.png")
-    click.echo(f"\n{sc.name}: {study['metric']} over {runs} perturbed plants (seed {seed}), "
-               f"gains '{gain_set.name}', {_integrator(base)}\n")
-    click.echo(text_table(["controller", "cylinder", "median", "p90", "max", "no value",
+    click.echo(f"\n{sc.name}: {study['metric']} over {runs} plants (seed {seed}) drawn around "
+               f"the base plant {plant}, gains '{gain_set.name}', {_integrator(base)}\n")
+    click.echo(text_table(["parameter", "kind", "low", "high", "base", "drawn", "unit"], ranges))
+    click.echo("(scale: base x factor in [low, high]; offset: base + [low, high]; the relief "
+               "pressure keeps its ratio to the supply)\n")
+    click.echo(rule + "\n")
+    click.echo(text_table(["controller", "cylinder", "limit cycles", "median", "p90", "max",
+                           "median all", "p90 all", "max all", "no value",
                            "best on the same plant"], rows))
     if study["errors"]:
         click.echo(f"\n{len(study['errors'])} runs failed; first: {study['errors'][0]}")
@@ -189,15 +228,37 @@ def robustness(scenario: str, runs: int, seed: int, workers, out: Path | None, p
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path),
               default=Path("results/report"), show_default=True)
 @common_options
-def report(out: Path, params_file, gains: str, overwrite: bool) -> None:
-    """All built-in scenarios in one Markdown report, beside the paper's numbers."""
+def report(out: Path, params_file, gains: str, overwrite: bool) -> int:
+    """All built-in scenarios in one Markdown report, beside the paper's numbers (exit code 3
+    if a controller raised faults)."""
     from .report import write_report
     params = load_params(params_file)
-    path = write_report(out, params=params, gains=load_gains(gains), overwrite=overwrite,
-                        progress=_progress)
+    path, faults = write_report(out, params=params, gains=load_gains(gains),
+                                inputs=Inputs(params_file=params_file, gains=gains),
+                                overwrite=overwrite, progress=_progress)
     click.echo(f"wrote {path}")
+    return _faults_exit_code(faults)
 
 
+def _warnings_as_lines(entry):
+    """Run ``entry`` with dtaas's warnings (:class:`PlausibilityWarning`) shown as one line
+    ``dtaas: warning: ...`` on stderr; other warnings as before."""
+    @functools.wraps(entry)
+    def run(*args, **kwargs):
+        with warnings.catch_warnings():
+            previous = warnings.showwarning
+
+            def show(message, category, *rest, **kw):
+                if issubclass(category, PlausibilityWarning):
+                    click.echo(f"dtaas: warning: {message}", err=True)
+                else:
+                    previous(message, category, *rest, **kw)
+            warnings.showwarning = show
+            return entry(*args, **kwargs)
+    return run
+
+
+@_warnings_as_lines
 def main(argv: list[str] | None = None) -> int:
     """Entry point: bad input -> one line on stderr and exit code 2; a run that cannot go on
     (a plant that cannot be integrated) -> one line and exit code 1."""

@@ -3,31 +3,36 @@
 Files are written into a hidden staging folder inside the output folder and moved into
 place only when all of them are complete, so a run that fails half-way leaves nothing that
 looks like a finished result; an output folder holding earlier results is refused unless
-``overwrite`` is given.
+``overwrite`` is given. Every file records what produced it (:func:`provenance`); the files,
+their columns and keys are described in docs/outputs.md.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import json
-import math
 import os
 import shutil
 import tempfile
 import tomllib
+from dataclasses import dataclass
 from importlib import resources
+from importlib.metadata import version
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
+from .control.gains import BUILTIN as BUILTIN_GAINS
 from .control.gains import GainSet
 from .errors import InputError
 from .kinematics import pitch_angle
-from .metrics import PRIMARY_KEYS, result_metrics
-from .params import Params
+from .metrics import PRIMARY_KEYS, faults_raised, result_metrics
+from .params import Params, group_classes
 from .plant.layout import CYLINDERS
-from .plotting import disturbance_figure, save, tracking_figure
-from .scenario import Scenario
+from .plotting import disturbance_figure, platform_figure, save, tracking_figure
+from .scenario import Scenario, builtin_names
 from .simulate import Result, simulate
 
 CONTROLLERS = ("pid", "smc", "asmc")
@@ -36,6 +41,7 @@ TABLE_ROWS = (("mean_abs_error_mm", "mean abs error [mm]"),
               ("rms_error_mm", "RMS error [mm]"),
               ("iae_mm_s", "IAE [mm s]"),
               ("settling_time_s", "settling time [s]"),
+              ("overshoot_percent", "overshoot [%]"),
               ("control_effort_v", "control effort RMS [V]"),
               ("chattering_v", "chattering [V/sample]"))
 
@@ -52,51 +58,193 @@ def run_controllers(scenario: Scenario, controllers=CONTROLLERS, *, params: Para
     return out
 
 
-def metrics_document(scenario: Scenario, results: dict[str, Result]) -> dict:
-    """The content of metrics.json."""
+@dataclass(frozen=True)
+class Inputs:
+    """The files behind a run as the user named them: a scenario name or file, a ``--params``
+    file and a gain set name or file; None: none (``params_file``) or not known."""
+    scenario: str | None = None
+    params_file: Path | None = None
+    gains: str | None = None
+
+
+def _sha256(read: Callable[[], bytes], what: str) -> str:
+    try:
+        return hashlib.sha256(read()).hexdigest()
+    except OSError as err:
+        raise InputError(f"{what}: cannot be read ({err.strerror})") from None
+
+
+def _packaged(*parts: str) -> dict:
+    """A built-in data file: no path, the SHA-256 of the packaged file."""
+    res = resources.files("dtaas").joinpath("data", *parts)
+    return {"builtin": True, "path": None, "sha256": _sha256(res.read_bytes, "/".join(parts))}
+
+
+def _user_file(path: str | Path, what: str) -> dict:
+    """A user's file: its path as given and the SHA-256 of its content."""
+    return {"builtin": False, "path": str(path),
+            "sha256": _sha256(Path(path).read_bytes, f"{what} file {path}")}
+
+
+def scenario_source(name_or_path: str) -> dict:
+    """Where a scenario came from: ``builtin``, ``path`` (None for a built-in), ``sha256``."""
+    name = str(name_or_path)
+    group = next((g for g in ("scenarios", "faults") if name in builtin_names(g)), None)
+    return _packaged(group, f"{name}.toml") if group else _user_file(name, "scenario")
+
+
+def gains_source(name_or_path: str) -> dict:
+    """Where a gain set came from: ``builtin``, ``path`` (None for a built-in), ``sha256``."""
+    name = str(name_or_path)
+    return _packaged("gains", f"{name}.toml") if name in BUILTIN_GAINS else _user_file(name,
+                                                                                        "gain")
+
+
+def parameter_overrides(params: Params) -> dict:
+    """The parameters that differ from the nominal plant, ``{table: {key: value}}`` (SI)."""
+    nominal = Params()
+    out = {}
+    for table in group_classes():
+        mine, default = getattr(params, table), getattr(nominal, table)
+        changed = {f.name: getattr(mine, f.name) for f in dataclasses.fields(mine)
+                   if getattr(mine, f.name) != getattr(default, f.name)}
+        if changed:
+            out[table] = changed
+    return out
+
+
+def provenance(result: Result, inputs: Inputs = Inputs()) -> dict:
+    """What produced a result (docs/outputs.md): dtaas version, scenario, parameter file and
+    overrides, gain set, seed and integrator; files ``inputs`` does not name are null."""
+    unknown = {"builtin": None, "path": None, "sha256": None}
+    params_file = ({"path": None, "sha256": None} if inputs.params_file is None else
+                   _user_file(inputs.params_file, "parameter"))
+    sim = result.params.simulation
+    return {
+        "dtaas_version": version("dtaas"),
+        "scenario": {"name": result.scenario.name,
+                     **(scenario_source(inputs.scenario) if inputs.scenario else unknown)},
+        "params": {"path": params_file["path"], "sha256": params_file["sha256"],
+                   "overrides": parameter_overrides(result.params)},
+        "gains": {"name": result.gains,
+                  **(gains_source(inputs.gains) if inputs.gains else unknown)},
+        "seed": result.seed,
+        "simulation": {"integrator": sim.integrator, "rtol": sim.rtol, "substeps": sim.substeps,
+                       "sample_time_s": sim.sample_time},
+    }
+
+
+def describe_inputs(prov: dict) -> str:
+    """The gain set and the parameter file (or that parameters were changed) of a provenance
+    block, for headers and titles."""
+    path = prov["params"]["path"]
+    plant = (f", params '{path}'" if path is not None else
+             ", parameters changed from nominal" if prov["params"]["overrides"] else "")
+    return f"gains '{prov['gains']['name']}'{plant}"
+
+
+def metrics_document(scenario: Scenario, results: dict[str, Result],
+                     inputs: Inputs = Inputs()) -> dict:
+    """The content of metrics.json: provenance, and per controller the metrics of every
+    window and the faults raised (docs/outputs.md)."""
     first = next(iter(results.values()))
     return {"scenario": scenario.name, "paper_figure": scenario.paper_figure,
-            "gains": first.gains, "seed": first.seed,
-            "controllers": {c: result_metrics(r) for c, r in results.items()}}
+            "gains": first.gains, "seed": first.seed, "provenance": provenance(first, inputs),
+            "controllers": {c: {**result_metrics(r), "faults": faults_raised(r)}
+                            for c, r in results.items()}}
 
 
-def improvement_percent(better: float | None, baseline: float | None) -> float | None:
-    """How much smaller ``better`` is than ``baseline``, in % of the baseline."""
-    if better is None or baseline is None or baseline == 0.0:
-        return None
+# Why a table cell holds no number: the note printed under the table, by key.
+NOTES = {
+    "from_start": "inside the band from the window's first sample (settled_from_start): "
+                  "nothing settles, so there is no settling time to compare",
+    "not_settled": "a controller did not settle (outside the band at the window's last "
+                   "sample): no percentage",
+    "no_step": "no overshoot (null): the window holds no step larger than its band",
+    "zero_baseline": "the baseline is 0: no percentage",
+}
+NOTE_MARKS = {key: f"({chr(ord('a') + i)})" for i, key in enumerate(NOTES)}
+GAIN_LEGEND = ("ASMC vs X [% lower] = (X - ASMC) / X x 100: positive when the ASMC's value is "
+               "lower, the better way for every metric here (errors, times, overshoot, effort, "
+               "chattering)")
+FAULT_MEANING = ("in these samples the controller detected a fault and commanded 0 V, its "
+                 "safe state (closed centre); the metrics include them")
+
+
+def improvement_percent(better: float, baseline: float) -> float:
+    """How much lower ``better`` is than ``baseline`` (non-zero), in % of the baseline."""
     return (baseline - better) / baseline * 100.0
 
 
-def _fmt(v, digits: int = 3) -> str:
-    if v is None:
-        return "not settled"
-    if isinstance(v, float) and math.isnan(v):
-        return "-"
-    return f"{v:.{digits}f}"
+def comparable(m: dict, key: str) -> tuple[float | None, str | None]:
+    """Metric ``key`` of one cylinder's metrics ``m`` as a number to compare, or None and the
+    key of the note saying why there is none."""
+    if key == "settling_time_s" and m["settled_from_start"]:
+        return None, "from_start"
+    if m[key] is None:
+        return None, "not_settled" if key == "settling_time_s" else "no_step"
+    return m[key], None
+
+
+def value_cell(m: dict, key: str, spec: str = ".3f") -> tuple[str, str | None]:
+    """Table text of one metric and the note key it refers to (None: none)."""
+    value, why = comparable(m, key)
+    if why == "from_start":
+        return f"{0.0:{spec}} {NOTE_MARKS[why]}", why
+    if why == "not_settled":
+        return "not settled", None
+    if why:
+        return f"- {NOTE_MARKS[why]}", why
+    return f"{value:{spec}}", None
+
+
+def gain_cell(better: dict, baseline: dict, key: str,
+              spec: str = ".1f") -> tuple[str, str | None]:
+    """Table text of how much lower metric ``key`` is in ``better`` than in ``baseline`` [%],
+    or "-" and the note key saying why there is no percentage."""
+    b, why_b = comparable(better, key)
+    a, why_a = comparable(baseline, key)
+    why = why_b or why_a or ("zero_baseline" if a == 0.0 else None)
+    if why:
+        return f"- {NOTE_MARKS[why]}", why
+    return f"{improvement_percent(b, a):{spec}}", None
+
+
+def note_lines(used) -> list[str]:
+    """The notes of the note keys ``used``, in a fixed order."""
+    return [f"{NOTE_MARKS[k]} {text}" for k, text in NOTES.items() if k in used]
 
 
 def comparison_table(doc: dict, markdown: bool = False) -> str:
-    """The paper-style table: each metric and cylinder, the controllers, ASMC's improvement."""
+    """The paper-style table: each metric and cylinder, the controllers, and how much lower
+    the ASMC's value is than each other's [%]; under it the sign convention and a note for
+    every cell without a number."""
     ctrls = list(doc["controllers"])
-    head = ["metric", "cylinder"] + [c.upper() for c in ctrls]
-    has_asmc = "asmc" in ctrls
-    head += [f"ASMC vs {c.upper()} [%]" for c in ctrls if c != "asmc"] if has_asmc else []
-    rows = []
+    others = [c for c in ctrls if c != "asmc"] if "asmc" in ctrls else []
+    head = (["metric", "cylinder"] + [c.upper() for c in ctrls]
+            + [f"ASMC vs {c.upper()} [% lower]" for c in others])
+    rows, used = [], set()
     for key, label in TABLE_ROWS:
         for cyl in CYLINDERS:
-            vals = [doc["controllers"][c][cyl][key] for c in ctrls]
-            row = [label, cyl] + [_fmt(v) for v in vals]
-            if has_asmc:
-                a = doc["controllers"]["asmc"][cyl][key]
-                gains = (improvement_percent(a, doc["controllers"][c][cyl][key])
-                         for c in ctrls if c != "asmc")
-                row += ["-" if g is None else _fmt(g, 1) for g in gains]
-            rows.append(row)
+            m = {c: doc["controllers"][c][cyl] for c in ctrls}
+            cells = ([value_cell(m[c], key) for c in ctrls]
+                     + [gain_cell(m["asmc"], m[c], key) for c in others])
+            rows.append([label, cyl] + [text for text, _ in cells])
+            used |= {why for _, why in cells if why}
+    notes = ([GAIN_LEGEND] if others else []) + note_lines(used)
     if markdown:
         lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         lines += ["| " + " | ".join(r) + " |" for r in rows]
-        return "\n".join(lines)
-    return text_table(head, rows)
+        return "\n".join(lines + [""] + [f"- {n}" for n in notes])
+    return "\n".join([text_table(head, rows), ""] + notes)
+
+
+def fault_lines(doc: dict) -> list[str]:
+    """One line per controller, cylinder and fault code raised (none: an empty list)."""
+    return [f"FAULT {c} {cyl}: {f['name']}, {f['first_s']:.3f}-{f['last_s']:.3f} s, "
+            f"{100.0 * f['share']:.3g} % of samples"
+            for c, m in doc["controllers"].items() for cyl in CYLINDERS
+            for f in m["faults"][cyl]]
 
 
 def text_table(head: list[str], rows: list[list[str]]) -> str:
@@ -114,13 +262,15 @@ def ranking_holds(doc: dict, cylinder: str) -> bool:
 
 
 def trajectories_table(results: dict[str, Result]) -> tuple[list[str], np.ndarray]:
-    """Columns and data of trajectories.csv (SI units: s, m, V, Pa, deg, m/s)."""
+    """Columns and data of trajectories.csv; each name ends in its unit (s, m, V, Pa, deg,
+    m/s; ``fault_code``: the controller's fault code, 0 none), docs/outputs.md."""
     first = next(iter(results.values()))
-    cols, data = ["t"], [first.t]
+    cols, data = ["t_s"], [first.t]
     for c, r in results.items():
         for i, cyl in enumerate(CYLINDERS):
-            for name, arr in (("ref", r.x_ref), ("x", r.x), ("u", r.u), ("p1", r.p1),
-                              ("p2", r.p2)):
+            for name, arr in (("ref_m", r.x_ref), ("x_m", r.x), ("x_meas_m", r.x_meas),
+                              ("u_V", r.u), ("p1_Pa", r.p1), ("p2_Pa", r.p2),
+                              ("fault_code", r.fault)):
                 cols.append(f"{c}_{cyl}_{name}")
                 data.append(arr[:, i])
         cols.append(f"{c}_pitch_deg")
@@ -128,7 +278,7 @@ def trajectories_table(results: dict[str, Result]) -> tuple[list[str], np.ndarra
                                            r.params.platform.spacing)))
         if c == "asmc":
             for i, cyl in enumerate(CYLINDERS):
-                cols.append(f"asmc_{cyl}_disturbance_estimate")
+                cols.append(f"asmc_{cyl}_disturbance_estimate_m_per_s")
                 data.append(r.disturbance_estimate[:, i])
     return cols, np.column_stack(data)
 
@@ -194,19 +344,20 @@ def write_scenario_files(folder: Path, scenario: Scenario, results: dict[str, Re
     cols, data = trajectories_table(results)
     np.savetxt(folder / "trajectories.csv", data, delimiter=",", header=",".join(cols),
                comments="", fmt="%.10g")
-    save(tracking_figure(results), folder / "tracking.png")
+    inputs = describe_inputs(doc["provenance"])
+    save(tracking_figure(results, inputs), folder / "tracking.png")
     written = ["metrics.json", "trajectories.csv", "tracking.png"]
-    if "asmc" in results and scenario_has_matched_disturbance(scenario):
-        save(disturbance_figure(results["asmc"]), folder / "disturbance.png")
+    if scenario.frame == "platform":
+        save(platform_figure(results, inputs), folder / "platform.png")
+        written.append("platform.png")
+    if scenario.disturbances:
+        shown = results.get("asmc", next(iter(results.values())))
+        save(disturbance_figure(shown, inputs), folder / "disturbance.png")
         written.append("disturbance.png")
     return written
 
 
-def scenario_has_matched_disturbance(scenario: Scenario) -> bool:
-    return any(d["channel"] in ("spool_offset", "leak") for d in scenario.disturbances)
-
-
 def paper_results() -> dict:
-    """The paper's reported numbers (model.md sec. 5), by scenario, cylinder and metric."""
+    """The paper's reported numbers (docs/model.md sec. 14), by scenario, cylinder and metric."""
     text = resources.files("dtaas").joinpath("data", "paper_results.toml").read_text("utf-8")
     return tomllib.loads(text)

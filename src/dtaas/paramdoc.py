@@ -19,7 +19,7 @@ GROUP_DOCS = {
     "valve": "Each 4/3 closed-centre proportional valve: orifices, dead zone, saturation, spool.",
     "friction": "Stribeck + Coulomb + viscous friction of each cylinder (Simscape form).",
     "end_stop": "Stiff spring-damper contact beyond the stroke.",
-    "platform": "The rigid platform carried by both rods (paper eq. 1, model.md sec. 2).",
+    "platform": "The rigid platform carried by both rods (paper eq. 1, docs/model.md sec. 6).",
     "sensors": "Position and pressure sensors (noise, quantisation, computation delay).",
     "simulation": "Sampling and integration.",
 }
@@ -37,6 +37,8 @@ def render() -> str:
              "Every plant parameter, as written in a `--params` TOML file: one table per group,",
              "`key = value` in SI units. Unknown tables or keys, wrong types, NaN/inf and values",
              "outside the allowed range are rejected with a one-line error (exit code 2).",
+             "The source column says where each value comes from; docs/model.md sec. 11 gives",
+             "the reasoning, and docs/model.md secs. 3-8 the equations each parameter enters.",
              "Generated from the code by `python -m dtaas.paramdoc > docs/parameters.md`.", "",
              "```toml", "# example: a stiffer oil and a narrower dead zone", "[fluid]",
              "bulk_modulus = 1.4e9", "", "[valve]", "deadzone_lower = -1.0",
@@ -56,7 +58,7 @@ def render() -> str:
               "`k_vr = 1/(command_limit + deadzone_lower)` [1/V]: full opening at the limit;",
               "- orifice gain `Cd * port_area * sqrt(2/density)`;",
               "- platform mass matrix and static rod loads from `mass`, `pitch_inertia`, "
-              "`cg_offset`, `spacing` and `piston_mass` (model.md sec. 2).", "",
+              "`cg_offset`, `spacing` and `piston_mass` (docs/model.md sec. 6).", "",
               "## Disturbance channels (scenario files)", "",
               "| channel | unit | meaning |", "|---|---|---|"]
     for name, (_, unit, doc) in DISTURBANCE_CHANNELS.items():
@@ -71,5 +73,26 @@ def render() -> str:
     return "\n".join(lines)
 
 
+RANGES_MARK = "<!-- ranges: filled from dtaas.batch -->"
+
+
+def ranges_table() -> str:
+    """The Monte Carlo draws of :mod:`dtaas.batch` as the Markdown table of docs/model.md
+    sec. 13 (the lines after :data:`RANGES_MARK`): ``python -m dtaas.paramdoc --ranges``."""
+    from .batch import perturbation_table     # late: it imports the simulator
+
+    lines = ["| parameter | drawn as | around the nominal plant | unit |", "|---|---|---|---|"]
+    for r in perturbation_table():
+        if r["kind"] == "scale":
+            drawn = f"base x {r['low']:.4g} to {r['high']:.4g}"
+        else:
+            drawn = f"base {r['low']:+.4g} to {r['high']:+.4g} {r['unit']}"
+        lines.append(f"| `{r['parameter']}` | {drawn} | {r['from']:.4g} to {r['to']:.4g} | "
+                     f"{r['unit']} |")
+    return "\n".join(lines)
+
+
 if __name__ == "__main__":
-    print(render())
+    import sys
+
+    print(ranges_table() if sys.argv[1:] == ["--ranges"] else render())

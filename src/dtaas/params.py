@@ -1,10 +1,11 @@
-"""Physical parameters of the DTAAS plant, in SI units (model.md sections 2 and 4).
+"""Physical parameters of the DTAAS plant, in SI units (docs/model.md).
 
 Every parameter is a field of a frozen, keyword-only dataclass, declared with :func:`_p`,
 which records its unit, meaning, source and allowed range. Values are checked when a group
 is built, so an impossible plant cannot be constructed. :func:`load_params` reads a TOML
 file whose tables are the groups below (``[fluid]``, ``[valve]``, ...) and rejects unknown
-tables or keys.
+tables or keys, and a plant whose cylinders cannot hold the platform at the supply pressure;
+a value far off its default's size (a likely unit mistake) gives a :class:`PlausibilityWarning`.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -129,10 +131,10 @@ class Fluid(_Group):
     bulk_modulus: float = _p(1.0e9, "Pa", "effective bulk modulus of oil, hoses and entrained air",
                              "Merritt; Jelali & Kroll (paper 1.7e9 is pure oil)")
     cavitation_pressure: float = _p(0.0, "Pa", "gauge pressure at which the effective bulk "
-                                    "modulus vanishes (cavitation floor)", "model.md sec. 2",
+                                    "modulus vanishes (cavitation floor)", "docs/model.md sec. 5",
                                     lo=-1.0e5, lo_open=False, hi=1.0e6)
     air_release_scale: float = _p(2.0e4, "Pa", "pressure scale over which the bulk modulus "
-                                  "recovers above the cavitation pressure", "model.md sec. 2")
+                                  "recovers above the cavitation pressure", "docs/model.md sec. 5")
     min_bulk_fraction: float = _p(1.0e-4, "-", "floor of bulk modulus / nominal, so a chamber "
                                   "at the floor refills", "numerical guard", hi=0.1)
 
@@ -141,11 +143,11 @@ class Fluid(_Group):
 class Supply(_Group):
     supply_pressure: float = _p(16.0e6, "Pa", "constant supply pressure ps (ideal source)",
                                 "typical drill-rig hydraulics")
-    tank_pressure: float = _p(0.3e6, "Pa", "tank (return) pressure pt", "model.md sec. 4",
+    tank_pressure: float = _p(0.3e6, "Pa", "tank (return) pressure pt", "docs/model.md sec. 11",
                               lo=0.0, lo_open=False)
     relief_pressure: float = _p(17.5e6, "Pa", "port relief setting", "paper Fig. 2 item 10")
     relief_gain: float = _p(20.0 / 60000.0 / 1.0e6, "m^3/(s Pa)", "relief flow per pressure "
-                            "above the setting (20 L/min per MPa)", "model.md sec. 2")
+                            "above the setting (20 L/min per MPa)", "docs/model.md sec. 5")
     relief_smoothing: float = _p(5.0e4, "Pa", "width of the smooth relief opening",
                                  "numerical smoothing")
 
@@ -162,15 +164,15 @@ class Cylinder(_Group):
     rod: float = _p(0.045, "m", "rod diameter", "sized (area ratio n = 0.684)")
     stroke: float = _p(0.8, "m", "full stroke L", "paper Table 1")
     dead_volume_cap: float = _p(2.5e-4, "m^3", "cap-side volume at full retraction V01 "
-                                "(hoses, manifold)", "model.md sec. 4")
+                                "(hoses, manifold)", "docs/model.md sec. 11")
     dead_volume_rod: float = _p(2.5e-4, "m^3", "rod-side volume at full extension V02",
-                                "model.md sec. 4")
+                                "docs/model.md sec. 11")
     internal_leakage: float = _p(2.0e-13, "m^3/(s Pa)", "cross-piston leakage Ci",
-                                 "model.md sec. 4 (paper's 8.2e-11 leaks 49 L/min)",
+                                 "docs/model.md sec. 11 (paper's 8.2e-11 leaks 49 L/min)",
                                  lo=0.0, lo_open=False)
     external_leakage: float = _p(0.0, "m^3/(s Pa)", "leakage of each chamber to tank Ce",
                                  "paper eq. 5 (Cep), taken as zero", lo=0.0, lo_open=False)
-    piston_mass: float = _p(20.0, "kg", "piston and rod mass mp", "model.md sec. 4")
+    piston_mass: float = _p(20.0, "kg", "piston and rod mass mp", "docs/model.md sec. 11")
 
     @property
     def area_cap(self) -> float:
@@ -205,18 +207,18 @@ class Valve(_Group):
     command_limit: float = _p(10.0, "V", "input range +/- of the valve amplifier",
                               "paper eq. 8")
     deadzone_lower: float = _p(-1.5, "V", "left dead-zone breakpoint u_vr (< 0)",
-                               "model.md sec. 4 (identify on the rig)", lo=None, hi=0.0,
+                               "docs/model.md sec. 11 (identify on the rig)", lo=None, hi=0.0,
                                hi_open=True)
     deadzone_upper: float = _p(1.2, "V", "right dead-zone breakpoint u_vs (> 0)",
-                               "model.md sec. 4 (identify on the rig)")
+                               "docs/model.md sec. 11 (identify on the rig)")
     spool_frequency: float = _p(20.0, "Hz", "natural frequency of the spool", "direct-operated "
                                 "proportional valves", hi=1000.0)
-    spool_damping: float = _p(0.8, "-", "damping ratio of the spool", "model.md sec. 4",
+    spool_damping: float = _p(0.8, "-", "damping ratio of the spool", "docs/model.md sec. 11",
                               hi=10.0)
-    null_leakage: float = _p(1.0e-13, "m^3/(s Pa)", "laminar leakage across each closed edge",
-                             "model.md sec. 2", lo=0.0, lo_open=False)
+    null_leakage: float = _p(1.0e-13, "m^3/(s Pa)", "laminar leakage across each edge, open or "
+                             "closed", "docs/model.md sec. 4", lo=0.0, lo_open=False)
     transition_pressure: float = _p(1.0e5, "Pa", "laminar-turbulent regularisation "
-                                    "pressure p_cr", "model.md sec. 2 (OpenModelica #12621)")
+                                    "pressure p_cr", "docs/model.md sec. 4 (OpenModelica #12621)")
 
     def flow_gain(self, fluid: "Fluid") -> float:
         """Orifice gain ``Cd * port_area * sqrt(2/rho)`` [m^3/(s Pa^0.5)] at full opening."""
@@ -244,34 +246,34 @@ class Valve(_Group):
 class Friction(_Group):
     coulomb: float = _p(800.0, "N", "Coulomb friction force of each cylinder", "about 1 % of "
                         "the maximum force", lo=0.0, lo_open=False)
-    breakaway_ratio: float = _p(1.3, "-", "breakaway / Coulomb force", "model.md sec. 4",
+    breakaway_ratio: float = _p(1.3, "-", "breakaway / Coulomb force", "docs/model.md sec. 11",
                                 lo=1.0, lo_open=False, hi=10.0)
     stribeck_velocity: float = _p(0.01, "m/s", "Stribeck velocity threshold (Simscape "
-                                  "Translational Friction)", "model.md sec. 4")
-    viscous: float = _p(5.0e3, "N s/m", "viscous friction coefficient", "model.md sec. 4",
+                                  "Translational Friction)", "docs/model.md sec. 11")
+    viscous: float = _p(5.0e3, "N s/m", "viscous friction coefficient", "docs/model.md sec. 11",
                         lo=0.0, lo_open=False)
 
 
 @dataclass(frozen=True, kw_only=True)
 class EndStop(_Group):
-    stiffness: float = _p(1.0e8, "N/m", "end-stop contact stiffness", "model.md sec. 4")
-    damping: float = _p(4.0e4, "N s/m", "end-stop contact damping", "model.md sec. 4",
+    stiffness: float = _p(1.0e8, "N/m", "end-stop contact stiffness", "docs/model.md sec. 11")
+    damping: float = _p(4.0e4, "N s/m", "end-stop contact damping", "docs/model.md sec. 11",
                         lo=0.0, lo_open=False)
 
 
 @dataclass(frozen=True, kw_only=True)
 class Platform(_Group):
     mass: float = _p(2000.0, "kg", "platform mass M (drill unit, power head, feed beam)",
-                     "model.md sec. 4")
+                     "docs/model.md sec. 11")
     spacing: float = _p(1.6, "m", "horizontal distance l1 between the cylinders", "paper eq. 1")
     pitch_inertia: float = _p(1.04e3, "kg m^2", "pitch inertia I about the centre of gravity",
                               "beam of 2.5 m", lo=0.0, lo_open=False)
     cg_offset: float = _p(0.2, "m", "centre of gravity ahead of the midpoint, toward the front",
-                          "model.md sec. 4", lo=None)
+                          "docs/model.md sec. 11", lo=None)
     gravity: float = _p(9.81, "m/s^2", "gravitational acceleration", "standard",
                         lo=0.0, lo_open=False)
     coupled: bool = _p(True, "-", "rigid platform couples the rods (false: independent "
-                       "cylinders, paper eq. 7)", "model.md sec. 2", kind=bool)
+                       "cylinders, paper eq. 7)", "docs/model.md sec. 6", kind=bool)
 
     def _check_combinations(self, where: str) -> None:
         if not abs(self.cg_offset) < self.spacing / 2.0:
@@ -286,11 +288,11 @@ class Sensors(_Group):
     position_noise: float = _p(20.0e-6, "m", "position noise standard deviation",
                                "magnetostrictive sensor", lo=0.0, lo_open=False)
     pressure_range: float = _p(25.0e6, "Pa", "pressure sensor full scale (0 .. range)",
-                               "model.md sec. 4")
-    pressure_bits: int = _p(12, "bit", "pressure converter resolution", "model.md sec. 4",
+                               "docs/model.md sec. 11")
+    pressure_bits: int = _p(12, "bit", "pressure converter resolution", "docs/model.md sec. 11",
                             lo=1, lo_open=False, hi=32, kind=int)
     pressure_noise: float = _p(0.0025, "-", "pressure noise standard deviation / full scale",
-                               "model.md sec. 4", lo=0.0, lo_open=False, hi=0.1)
+                               "docs/model.md sec. 11", lo=0.0, lo_open=False, hi=0.1)
     noise: bool = _p(True, "-", "add sensor noise", "switch", kind=bool)
     quantisation: bool = _p(True, "-", "quantise the measurements", "switch", kind=bool)
     computation_delay: bool = _p(True, "-", "apply each command one sample late "
@@ -373,7 +375,25 @@ def params_from_dict(data: dict[str, Any], *, base: Params | None = None,
             groups[table] = dataclasses.replace(getattr(base, table), **values)
         except InputError as err:
             raise InputError(f"{where}: {err}") from None
-    return dataclasses.replace(base, **groups)
+    params = dataclasses.replace(base, **groups)
+    _check_static_load(params, where)
+    return params
+
+
+def _check_static_load(params: Params, where: str) -> None:
+    """Each rod's static load must be below what the supply can hold, A1 ps - A2 pt."""
+    from .plant.layout import platform_matrices     # layout packs Params: imported late
+    c, s, pl = params.cylinder, params.supply, params.platform
+    capacity = c.area_cap * s.supply_pressure - c.area_rod * s.tank_pressure
+    for cyl, load in zip(("front", "rear"), platform_matrices(params)[3:]):
+        if load >= capacity:
+            raise InputError(
+                f"{where}: the cylinders cannot hold the static load at the supply pressure: "
+                f"the {cyl} rod carries {load / 1e3:.4g} kN (platform.mass = {pl.mass:g} kg, "
+                f"platform.cg_offset = {pl.cg_offset:g} m), but A1 x supply_pressure - A2 x "
+                f"tank_pressure holds at most {capacity / 1e3:.4g} kN (cylinder.bore = "
+                f"{c.bore:g} m, supply.supply_pressure = {s.supply_pressure:g} Pa); need a "
+                f"lighter platform, a larger bore or a higher supply pressure")
 
 
 def read_toml(path: str | Path, what: str) -> dict[str, Any]:
@@ -412,9 +432,70 @@ def read_toml(path: str | Path, what: str) -> dict[str, Any]:
         raise InputError(f"{label}: malformed TOML ({str(err).split(';')[0]})") from None
 
 
+class PlausibilityWarning(UserWarning):
+    """An allowed value that is probably in the wrong unit; the run goes on (the command line
+    prints it as one line ``dtaas: warning: ...``)."""
+
+
+def plausibility_warning(where: str, message: str) -> None:
+    """Warn that a value at ``where`` looks wrong (:class:`PlausibilityWarning`)."""
+    warnings.warn(f"{where}: {message}", PlausibilityWarning, stacklevel=2)
+
+
+PLAUSIBLE_FACTOR = 300.0   # a value this many times above or below its default is suspect
+# units a value may have been written in instead of the SI unit: (name, size in SI units)
+_MISTAKEN_UNITS: dict[str, tuple[tuple[str, float], ...]] = {
+    "m": (("mm", 1e-3), ("um", 1e-6)), "m^2": (("mm^2", 1e-6), ("cm^2", 1e-4)),
+    "m^3": (("L", 1e-3), ("cm^3", 1e-6)),
+    "Pa": (("kPa", 1e3), ("bar", 1e5), ("MPa", 1e6), ("GPa", 1e9)),
+    "kg": (("g", 1e-3), ("t", 1e3)), "kg/m^3": (("g/cm^3", 1e3),), "N": (("kN", 1e3),),
+    "N/m": (("N/mm", 1e3), ("kN/mm", 1e6)), "N s/m": (("kN s/m", 1e3),),
+    "m/s": (("mm/s", 1e-3),), "s": (("ms", 1e-3),), "Hz": (("kHz", 1e3),), "V": (("mV", 1e-3),),
+    "m^3/(s Pa)": (("L/(min bar)", 1e-3 / 60.0 / 1e5),),
+}
+
+
+def unit_hint(unit: str, ratio: float) -> str:
+    """The likely unit of a value ``ratio`` times its expected size in ``unit`` (the mistaken
+    unit whose size brings it within a factor of about 3), or a plain hint."""
+    fits = sorted((abs(math.log10(ratio * size)), name)
+                  for name, size in _MISTAKEN_UNITS.get(unit, ()))
+    if fits and fits[0][0] <= 0.5:
+        return f"looks like {fits[0][1]} given for {unit}"
+    return "check its unit"
+
+
+def _warn_implausible(data: dict[str, Any], where: str) -> None:
+    """Warn for each physical number given that is :data:`PLAUSIBLE_FACTOR` or more times
+    above or below its (non-zero) default; anything else in ``data`` is left to validation."""
+    for table, values in data.items():
+        if table not in _GROUPS or not isinstance(values, dict):
+            continue
+        for f in dataclasses.fields(_GROUPS[table]):
+            unit = f.metadata["unit"]
+            if f.metadata["kind"] is not float or unit == "-" or f.default == 0 \
+                    or not finite_number(values.get(f.name)) or values[f.name] == 0:
+                continue
+            value = float(values[f.name])
+            ratio = abs(value / f.default)
+            if 1.0 / PLAUSIBLE_FACTOR < ratio < PLAUSIBLE_FACTOR:
+                continue
+            size = f"{ratio:.4g} times" if ratio > 1.0 else f"1/{1.0 / ratio:.4g} of"
+            plausibility_warning(where, f"{table}.{f.name} = {value:g} {unit} is {size} its "
+                                        f"default {f.default:g} {unit}; "
+                                        f"{unit_hint(unit, ratio)}")
+
+
 def load_params(path: str | Path | None) -> Params:
-    """Nominal parameters, overridden by the TOML file ``path`` if given."""
+    """Nominal parameters, overridden by the TOML file ``path`` if given.
+
+    A value a :data:`PLAUSIBLE_FACTOR` times off its default's size gives a
+    :class:`PlausibilityWarning` naming the key and the likely unit, before the file is
+    validated (so the hint comes with an error it may cause).
+    """
     if path is None:
         return Params()
-    return params_from_dict(read_toml(path, "parameter"),
-                            where=f"parameter file {shown_name(path, 4096)}")
+    where = f"parameter file {shown_name(path, 4096)}"
+    data = read_toml(path, "parameter")
+    _warn_implausible(data, where)
+    return params_from_dict(data, where=where)

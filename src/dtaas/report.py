@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Callable
 
 from .control.gains import GainSet
-from .experiment import (CONTROLLERS, OutputFolder, comparison_table, improvement_percent,
-                         metrics_document, paper_results, ranking_holds, run_controllers,
+from .experiment import (CONTROLLERS, FAULT_MEANING, Inputs, OutputFolder, comparison_table,
+                         fault_lines, gain_cell, improvement_percent, metrics_document,
+                         note_lines, paper_results, ranking_holds, run_controllers, value_cell,
                          write_scenario_files)
 from .metrics import PRIMARY_KEYS
 from .params import Params
@@ -18,24 +20,51 @@ _LABELS = {"mean_abs_error_mm": "mean abs error [mm]", "max_abs_error_mm": "max 
            "settling_time_s": "settling time [s]"}
 
 
-def _paper_rows(name: str, doc: dict, paper: dict) -> list[str]:
-    """Rows 'metric | cylinder | paper PID/SMC/ASMC | here PID/SMC/ASMC' for one scenario."""
-    rows = []
+def _paper_rows(name: str, doc: dict, paper: dict) -> tuple[list[str], set[str]]:
+    """Rows 'metric | cylinder | paper PID/SMC/ASMC | here PID/SMC/ASMC | how much lower the
+    ASMC's value is than the PID's [%], paper and here' for one scenario, and the keys of the
+    notes they refer to."""
+    rows, used = [], set()
     for cyl in CYLINDERS:
         for key, values in paper.get(name, {}).get(cyl, {}).items():
-            ours = [doc["controllers"][c][cyl][key] for c in CONTROLLERS]
-            here = " / ".join("not settled" if v is None else f"{v:.3g}" for v in ours)
-            paper_gain = improvement_percent(values[2], values[0])
-            our_gain = improvement_percent(ours[2], ours[0])
+            ours = [doc["controllers"][c][cyl] for c in CONTROLLERS]
+            cells = [value_cell(m, key, ".3g") for m in ours] + [gain_cell(ours[2], ours[0],
+                                                                           key, ".0f")]
+            used |= {why for _, why in cells if why}
             rows.append(f"| {_LABELS[key]} | {cyl} | {' / '.join(f'{v:g}' for v in values)} | "
-                        f"{here} | {paper_gain:.0f} % | "
-                        f"{'-' if our_gain is None else f'{our_gain:.0f} %'} |")
-    return rows
+                        f"{' / '.join(text for text, _ in cells[:3])} | "
+                        f"{improvement_percent(values[2], values[0]):.0f} | {cells[3][0]} |")
+    return rows, used
 
 
-def write_report(out: Path, *, params: Params, gains: GainSet, overwrite: bool = False,
-                 progress: Callable[[str], None] | None = None) -> Path:
-    """Run all built-in scenarios; write ``out/report.md`` and one folder per scenario."""
+def _header(prov: dict) -> list[str]:
+    """The report's first lines: what produced it (the provenance of its runs)."""
+    params, sim = prov["params"], prov["simulation"]
+    changed = ", ".join(f"`{table}.{key} = {value!r}`"
+                        for table, values in params["overrides"].items()
+                        for key, value in values.items())
+    plant = ("the built-in truth model" + (f" with the parameter file `{params['path']}` "
+                                           f"(SHA-256 `{params['sha256']}`)" if params["path"]
+                                           else "")
+             + (f", changed from nominal: {changed}" if changed else ", nominal"))
+    gains = prov["gains"]
+    source = "" if gains["path"] is None else f" from `{gains['path']}`"
+    setting = (f"rtol {sim['rtol']:g}" if sim["integrator"] == "dopri5"
+               else f"{sim['substeps']} substeps per sample")
+    return [f"Produced by dtaas {prov['dtaas_version']}: gains `{gains['name']}`{source} "
+            f"(SHA-256 `{gains['sha256']}`); plant: {plant}; integrator `{sim['integrator']}` "
+            f"({setting}), sample time {sim['sample_time_s']:g} s; noise seed {prov['seed']}. "
+            f"Each scenario's `metrics.json` records its own provenance (docs/outputs.md).", ""]
+
+
+def write_report(out: Path, *, params: Params, gains: GainSet, inputs: Inputs = Inputs(),
+                 overwrite: bool = False, progress: Callable[[str], None] | None = None
+                 ) -> tuple[Path, list[str]]:
+    """Run all built-in scenarios; write ``out/report.md`` and one folder per scenario.
+
+    ``inputs`` names the parameter file and gain set behind ``params`` and ``gains``. Returns
+    the report's path and a line per fault raised (see ``experiment.fault_lines``).
+    """
     folder = OutputFolder(out, overwrite)
     paper = paper_results()
     runs = []
@@ -43,11 +72,12 @@ def write_report(out: Path, *, params: Params, gains: GainSet, overwrite: bool =
         sc = load_scenario(name, params)
         results = run_controllers(sc, CONTROLLERS, params=params, gains=gains,
                                   progress=progress)
-        runs.append((sc, results, metrics_document(sc, results)))
-    lines = ["# DTAAS controller comparison", "",
-             f"Gains: `{gains.name}`. Plant: built-in truth model"
-             f"{'' if params == Params() else ' with user parameters'}. Errors e = x - x_ref; "
-             "metrics over the window of the paper's metric (docs/scenarios.md).", "",
+        runs.append((sc, results, metrics_document(sc, results,
+                                                   dataclasses.replace(inputs, scenario=name))))
+    faults = []
+    lines = ["# DTAAS controller comparison", "", *_header(runs[0][2]["provenance"]),
+             "Errors e = x - x_ref; metrics over the window of the paper's metric "
+             "(docs/scenarios.md).", "",
              "The paper's absolute numbers come from its own rig and tuning; the claim under "
              "test is the ranking ASMC < SMC < PID on the paper's metric.", ""]
     with folder as stage:
@@ -63,12 +93,18 @@ def write_report(out: Path, *, params: Params, gains: GainSet, overwrite: bool =
                       f"Window `{window.name}` from {min(window.start):g} s to {window.stop:g} s;"
                       f" paper's metric `{key}`; {holds}.", "",
                       comparison_table(doc, markdown=True), ""]
-            rows = _paper_rows(sc.name, doc, paper)
+            raised = fault_lines(doc)
+            faults += [f"{sc.name}: {line}" for line in raised]
+            if raised:
+                lines += [f"**Faults raised** ({FAULT_MEANING}):", "",
+                          *[f"- {line}" for line in raised], ""]
+            rows, used = _paper_rows(sc.name, doc, paper)
             if rows:
-                lines += ["Beside the paper (PID / SMC / ASMC; improvement of ASMC over PID):",
-                          "", "| metric | cylinder | paper | here | paper gain | gain here |",
-                          "|---|---|---|---|---|---|", *rows, ""]
+                lines += ["Beside the paper (PID / SMC / ASMC):", "",
+                          "| metric | cylinder | paper | here | paper: ASMC vs PID [% lower] | "
+                          "here: ASMC vs PID [% lower] |", "|---|---|---|---|---|---|", *rows,
+                          "", *[f"- {n}" for n in note_lines(used)], ""]
             lines += [f"![{sc.name}]({sc.name}/{f})" for f in written if f.endswith(".png")]
             lines.append("")
         (stage / "report.md").write_text("\n".join(lines), encoding="utf-8")
-    return out / "report.md"
+    return out / "report.md", faults

@@ -1,10 +1,13 @@
 """Monte Carlo robustness study: every controller on the same perturbed plants.
 
-Run ``i`` draws a plant within the ranges of model.md sec. 4 from the seed ``(seed, i)``
-(:func:`dtaas.batch.perturbed_params`) and gives every controller that plant and the same
-sensor noise (common random numbers), while the controllers keep the nominal design model.
-The study reports, per controller and cylinder, the distribution of the scenario's paper
-metric and how often each controller was the best on the same plant.
+Run ``i`` draws a plant around the base plant from the seed ``(seed, i)``
+(:func:`dtaas.batch.perturbed_params`, ranges :data:`dtaas.batch.PERTURBATIONS`) and gives
+every controller that plant and the same sensor noise (common random numbers), while the
+controllers keep the base plant as their design model. The study reports, per controller and
+cylinder, how many runs ended in a sustained limit cycle (:mod:`dtaas.limit_cycle`), the
+distribution of the scenario's paper metric over the healthy runs (no limit cycle on either
+cylinder) and over all runs, and how often each controller was the best on the same plant
+(a run in a limit cycle is never the best).
 """
 
 from __future__ import annotations
@@ -14,8 +17,9 @@ from typing import Callable
 
 import numpy as np
 
-from .batch import PERTURBATION_RANGES, Job, perturbed_params, run_batch
+from .batch import PERTURBATIONS, Job, perturbation_table, perturbed_params, run_batch
 from .control.gains import GainSet
+from .errors import InputError
 from .experiment import CONTROLLERS
 from .metrics import PRIMARY_KEYS
 from .params import Params
@@ -25,61 +29,102 @@ from .scenario import Scenario
 
 def draw_plants(base: Params, runs: int, seed: int) -> list[Params]:
     """The perturbed plants of a study: run ``i`` from the seed ``(seed, i)``."""
-    return [perturbed_params(base, np.random.default_rng([seed, i])) for i in range(runs)]
+    plants = []
+    for i in range(runs):
+        try:
+            plants.append(perturbed_params(base, np.random.default_rng([seed, i])))
+        except InputError as err:
+            raise InputError(f"robustness plant {i} (seed {seed}): {err}") from None
+    return plants
 
 
 def robustness_study(scenario: Scenario, controllers=CONTROLLERS, *, runs: int, seed: int,
                      gains: GainSet, base: Params, workers: int | None = None,
                      progress: Callable[[int, int], None] | None = None) -> dict:
-    """Run the study; returns ``{"metric", "plants", "values", "summary"}``.
+    """Run the study; returns ``{"metric", "plants", "ranges", "values", "oscillation",
+    "limit_cycles", "summary", ...}``.
 
     ``values[c][cyl]`` is the list of the paper metric per run (None: never settled or the
-    run failed); ``summary[c][cyl]`` its median, 90th percentile, maximum, count of runs
-    without a value, and the share of runs in which ``c`` was the best controller.
+    run failed), ``oscillation[c][cyl]`` the sustained rod oscillation while holding [mm/s]
+    and ``limit_cycles[c][cyl]`` the limit-cycle verdict per run (None: failed or not
+    judged); ``ranges`` the drawn ranges around ``base`` (:func:`perturbation_table`);
+    ``summary[c][cyl]`` is :func:`summarise`.
     """
     plants = draw_plants(base, runs, seed)
     jobs = [Job(scenario, c, plants[i], gains, seed + i, base)
             for i in range(runs) for c in controllers]
     out = run_batch(jobs, workers, progress=progress)
     key = PRIMARY_KEYS[scenario.paper_window().primary]
-    values = {c: {cyl: [] for cyl in CYLINDERS} for c in controllers}
+    values, oscillation, cycles = ({c: {cyl: [] for cyl in CYLINDERS} for c in controllers}
+                                   for _ in range(3))
     errors = []
     for job, res in zip(jobs, out):
         if res["error"] is not None:
             errors.append(res["error"])
         for cyl in CYLINDERS:
-            v = None if res["error"] is not None else res["metrics"][cyl][key]
-            values[job.controller][cyl].append(v)
-    summary = {c: {cyl: _summary(values, c, cyl, controllers) for cyl in CYLINDERS}
-               for c in controllers}
+            ok = res["error"] is None
+            verdict = res["limit_cycle"][cyl] if ok else {}
+            values[job.controller][cyl].append(res["metrics"][cyl][key] if ok else None)
+            oscillation[job.controller][cyl].append(verdict.get("oscillation_mm_s"))
+            cycles[job.controller][cyl].append(verdict.get("limit_cycle"))
     return {"scenario": scenario.name, "metric": key, "runs": runs, "seed": seed,
-            "gains": gains.name, "plants": plants, "values": values, "summary": summary,
-            "errors": errors}
+            "gains": gains.name, "plants": plants, "ranges": perturbation_table(base),
+            "values": values, "oscillation": oscillation, "limit_cycles": cycles,
+            "summary": summarise(values, cycles, controllers), "errors": errors}
 
 
-def _summary(values: dict, c: str, cyl: str, controllers) -> dict:
-    own = values[c][cyl]
-    finite = np.array([v for v in own if v is not None], dtype=float)
-    wins = 0
-    for i in range(len(own)):
-        row = [values[o][cyl][i] for o in controllers]
-        row = [math.inf if v is None else v for v in row]
-        wins += own[i] is not None and row[list(controllers).index(c)] == min(row)
-    return {"median": float(np.median(finite)) if finite.size else None,
-            "p90": float(np.percentile(finite, 90)) if finite.size else None,
-            "max": float(finite.max()) if finite.size else None,
-            "without_value": len(own) - int(finite.size),
-            "best_share": wins / len(own) if own else None}
+def _stats(values: list[float | None], prefix: str = "") -> dict:
+    finite = np.array([v for v in values if v is not None], dtype=float)
+    return {f"median{prefix}": float(np.median(finite)) if finite.size else None,
+            f"p90{prefix}": float(np.percentile(finite, 90)) if finite.size else None,
+            f"max{prefix}": float(finite.max()) if finite.size else None}
+
+
+def summarise(values: dict, cycles: dict, controllers=CONTROLLERS) -> dict:
+    """Per controller and cylinder: ``limit_cycles`` (runs in which that rod was in a limit
+    cycle), ``median``/``p90``/``max`` of the metric over the healthy runs (neither rod in a
+    limit cycle) and ``median_all``/``p90_all``/``max_all`` over every run with a value,
+    ``without_value`` (runs without a metric) and ``best_share``: the share of runs in which
+    the controller had the smallest metric of all controllers on that plant, a run without a
+    value or in a limit cycle counting as never the best.
+
+    ``values[c][cyl]`` and ``cycles[c][cyl]`` are lists over the runs (metric or None;
+    True, False or None).
+    """
+    controllers = list(controllers)
+    runs = len(values[controllers[0]][CYLINDERS[0]])
+    healthy = {c: [not any(cycles[c][cyl][i] for cyl in CYLINDERS) for i in range(runs)]
+               for c in controllers}
+    out: dict = {c: {} for c in controllers}
+    for cyl in CYLINDERS:
+        ranked = [{o: math.inf if values[o][cyl][i] is None or not healthy[o][i]
+                   else values[o][cyl][i] for o in controllers} for i in range(runs)]
+        for c in controllers:
+            own = values[c][cyl]
+            wins = sum(row[c] < math.inf and row[c] == min(row.values()) for row in ranked)
+            out[c][cyl] = {
+                "limit_cycles": sum(bool(v) for v in cycles[c][cyl]),
+                **_stats([v for v, ok in zip(own, healthy[c]) if ok]),
+                **_stats(own, "_all"),
+                "without_value": sum(v is None for v in own),
+                "best_share": wins / runs if runs else None}
+    return out
 
 
 def runs_table(study: dict) -> tuple[list[str], list[list]]:
-    """Columns and rows of runs.csv: the drawn parameters and each run's metric."""
-    params = [f"{t}.{k}" for t, k in PERTURBATION_RANGES] + ["valve.port_area"]
-    cols = ["run"] + params + [f"{c}_{cyl}_{study['metric']}" for c in study["values"]
-                               for cyl in CYLINDERS]
+    """Columns and rows of runs.csv: the drawn parameters, and per controller and cylinder
+    each run's metric, sustained oscillation [mm/s] and limit-cycle verdict (1 or 0)."""
+    runs = [(c, cyl) for c in study["values"] for cyl in CYLINDERS]
+    cols = (["run"] + [f"{p.table}.{p.key}" for p in PERTURBATIONS]
+            + [f"{c}_{cyl}_{name}" for c, cyl in runs
+               for name in (study["metric"], "oscillation_mm_s", "limit_cycle")])
     rows = []
     for i, plant in enumerate(study["plants"]):
-        drawn = [getattr(getattr(plant, p.split(".")[0]), p.split(".")[1]) for p in params]
-        metric = [study["values"][c][cyl][i] for c in study["values"] for cyl in CYLINDERS]
-        rows.append([i] + drawn + ["" if v is None else v for v in metric])
+        drawn = [getattr(getattr(plant, p.table), p.key) for p in PERTURBATIONS]
+        per_run = []
+        for c, cyl in runs:
+            cycle = study["limit_cycles"][c][cyl][i]
+            per_run += [study["values"][c][cyl][i], study["oscillation"][c][cyl][i],
+                        None if cycle is None else int(cycle)]
+        rows.append([i] + drawn + ["" if v is None else v for v in per_run])
     return cols, rows

@@ -4,6 +4,8 @@ The format is documented in docs/scenarios.md; the built-in files are in
 ``dtaas/data/scenarios``. A scenario gives its references either per cylinder
 (``frame = "cylinders"``) or as platform lift and pitch (``frame = "platform"``), converted by
 the inverse kinematics. Everything is validated on load; errors name the file and the key.
+Values that run but look like a unit mistake (a band of 0.1 m or more, an event after the
+end, a pitch in degrees) give a :class:`dtaas.params.PlausibilityWarning`.
 """
 
 from __future__ import annotations
@@ -21,7 +23,8 @@ import numpy as np
 
 from .errors import InputError
 from .kinematics import inverse_kinematics
-from .params import Params, check_texts, finite_number, read_toml, shown, shown_name
+from .params import (Params, check_texts, finite_number, plausibility_warning, read_toml, shown,
+                     shown_name, unit_hint)
 from .plant.layout import CYLINDERS, DISTURBANCE_CHANNELS, N_DIST
 
 _PROFILE_KEYS = {
@@ -241,7 +244,7 @@ def _disturbance(d: dict[str, Any], t: np.ndarray) -> np.ndarray:
 
 def builtin_names(group: str = "scenarios") -> list[str]:
     """Names of the built-in scenarios (``group="faults"``: the fault scenarios), the paper's
-    in the order of scenarios.md."""
+    in the order of docs/scenarios.md."""
     order = ["step", "step-large", "sine", "step-disturbance", "target", "target-disturbance"]
     found = sorted(p.name[:-5] for p in _builtin_dir(group).iterdir()
                    if p.name.endswith(".toml"))
@@ -484,8 +487,73 @@ def _parse(data: dict[str, Any], where: str, params: Params) -> Scenario:
                   paper_figure=str(data.get("paper_figure", "")), duration=duration,
                   frame=frame, profiles=profiles, disturbances=tuple(disturbances),
                   windows=tuple(windows), source=where, ranked=ranked)
+    _warn_implausible(sc, where, params)
     _check_stroke(sc, where, params)
     return sc
+
+
+PLAUSIBLE_BAND = 0.1      # m: a settling band this wide lets every error settle at once
+PLAUSIBLE_OFFSET = 0.1    # m: a sensor offset this large is more likely mm than m
+# pitch-profile keys that hold angles [rad]
+_ANGLE_KEYS = {"constant": ("value",), "step": ("initial", "final"),
+               "sine": ("offset", "amplitude"), "moves": ("initial",), "table": ()}
+
+
+def _warn_implausible(sc: Scenario, where: str, params: Params) -> None:
+    """Warn (:class:`PlausibilityWarning`) about values that run but are probably in the wrong
+    unit: bands and sensor offsets of 0.1 m or more, events after the end of the run,
+    frequencies at or above the controller's Nyquist frequency, pitch angles the platform
+    cannot reach (degrees for radians)."""
+    for j, w in enumerate(sc.windows):
+        if max(w.band) >= PLAUSIBLE_BAND:
+            plausibility_warning(where, f"window[{j}].band = {max(w.band):g} m is "
+                                        f"{PLAUSIBLE_BAND:g} m or more, so every error settles "
+                                        f"at once; {unit_hint('m', max(w.band) / 1e-3)}")
+    nyquist = 0.5 / params.simulation.sample_time
+    events = []
+    for name, p in sc.profiles.items():
+        key = f"reference.{name}"
+        if p["kind"] == "step":
+            events.append((f"{key}.time", p["time"]))
+        if p["kind"] == "moves":
+            events += [(f"{key}.moves[{j}].time", m["time"]) for j, m in enumerate(p["moves"])]
+        if p["kind"] == "sine" and p["frequency"] >= nyquist:
+            _warn_aliased(where, f"{key}.frequency", p["frequency"], nyquist)
+    for j, d in enumerate(sc.disturbances):
+        key = f"disturbance[{j}]"
+        if "start" in d:
+            events.append((f"{key}.start", d["start"]))
+        if d.get("frequency", 0.0) >= nyquist:
+            _warn_aliased(where, f"{key}.frequency", d["frequency"], nyquist)
+        values = d["values"] if d["shape"] == "table" else [d["amplitude"]]
+        if d["channel"] == "sensor_offset" and max(abs(v) for v in values) >= PLAUSIBLE_OFFSET:
+            offset = max(abs(v) for v in values)
+            plausibility_warning(where, f"{key} offsets the sensor by {offset:g} m; "
+                                        f"{unit_hint('m', offset / 1e-3)}")
+    for key, time in events:
+        if time >= sc.duration:
+            hint = "; looks like ms given for s" if time * 1e-3 < sc.duration else ""
+            plausibility_warning(where, f"{key} = {time:g} s never comes: the run ends at "
+                                        f"{sc.duration:g} s{hint}")
+    if sc.frame == "platform":
+        reach = math.atan(params.cylinder.stroke / params.platform.spacing)
+        p = sc.profiles["pitch"]
+        angles = [(f"reference.pitch.{k}", p[k]) for k in _ANGLE_KEYS[p["kind"]]]
+        angles += [(f"reference.pitch.moves[{j}].position", m["position"])
+                   for j, m in enumerate(p.get("moves", ()))]
+        angles += [("reference.pitch.values", v) for v in p.get("values", ())]
+        for key, angle in angles:
+            if abs(angle) > reach:
+                plausibility_warning(where, f"{key} = {angle:g} rad is beyond the "
+                                            f"{reach:.3g} rad the platform can pitch; looks "
+                                            f"like degrees given for radians")
+                break
+
+
+def _warn_aliased(where: str, key: str, frequency: float, nyquist: float) -> None:
+    plausibility_warning(where, f"{key} = {frequency:g} Hz is at or above the controller's "
+                                f"Nyquist frequency {nyquist:g} Hz, so the loop sees an alias; "
+                                f"check its unit")
 
 
 def _check_stroke(sc: Scenario, where: str, params: Params) -> None:

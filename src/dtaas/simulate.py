@@ -1,5 +1,5 @@
 """Sampled-data closed loop: 1 kHz zero-order hold, one-sample computation delay, the truth
-model integrated over each sample (model.md sec. 2). The whole loop is one compiled kernel.
+model integrated over each sample (docs/model.md sec. 8). The whole loop is one compiled kernel.
 
 Per sample ``k`` (``t_k = k Ts`` from an integer counter): measure the state, run each
 cylinder's controller, hold the command (the previous sample's with the computation delay)

@@ -13,15 +13,18 @@ The method (docs/tuning.md):
   cylinders of ``ln(MAE / 1 mm)``: the log of the geometric-mean absolute error, so that every
   scenario counts by its relative improvement and no normalisation constant has to be chosen.
 * **Constraints** (as penalties; all of them checked again on the rounded gains that ship):
-  phase margin >= 45 deg and gain margin >= 6 dB of the linearised sampled loop on the design
-  model (:func:`design_margins`): for the PID at both cylinders' mid-stroke static load,
-  extending and retracting; for the SMC and ASMC at the worst slope of the reaching terms
-  over ``|s|`` from 0 to valve saturation (:func:`surface_slopes`). Chattering
-  ``mean |u[k] - u[k-1]|`` <= 0.05 V per sample on every tuning scenario with sensor noise.
-  The detuned-plant check (in :func:`evaluate`, plant :func:`detuned_params`): the same
-  gains, designed for the nominal plant, on a plant with a softer oil, a lower supply, a
-  wider dead zone, twice the friction and 1.5 times the mass must stay fault-free, settle,
-  keep its error bounded and respect the chattering limit.
+  the loops on the linearised truth model (:func:`design_margins`, :mod:`dtaas.linear`:
+  both chambers, the platform and its load resonance, the spools, the computation delay, the
+  other cylinder's loop closed) are stable with phase margin >= 45 deg and gain margin
+  >= 6 dB at every operating point (both cylinders, extending and retracting, at a hold and
+  moving), for the SMC and ASMC at every slope of the reaching terms over ``|s|`` from 0 to
+  valve saturation, and for the ASMC with its dead-zone inverse at the peak of the
+  composite's gain as well. Chattering ``mean |u[k] - u[k-1]|`` <= 0.05 V per sample on
+  every tuning scenario with sensor noise. The detuned-plant check (in :func:`evaluate`,
+  plant :func:`detuned_params`): the same gains, designed for the nominal plant, on a plant
+  with a softer oil, a lower supply, a wider dead zone, twice the friction and 1.5 times the
+  mass must stay fault-free, settle, keep its error bounded, respect the chattering limit
+  and show no sustained limit cycle.
 
 ``python -m dtaas.tuning --write PATH`` regenerates a gain file (``--force`` to replace one);
 ``--ablation JSON`` tunes the ablation variants; ``--verify-report GAINS`` and ``--report``
@@ -45,20 +48,22 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .control.design import full_opening_speed, pack_design
+from .control.design import pack_design
 from .control.gains import SCHEMA, GainSet, load_gains
 from .control.layout import KINDS
 from .errors import InputError
 from .params import Params
-from .plant.equilibrium import equilibrium_state
-from .plant.layout import N_CYL_STATE, P1, P2, X
+from .limit_cycle import limit_cycle
+from .linear import (LoopMargins, OperatingPoint, dead_zone_composite_gain_range, fast_margins,
+                     operating_points, surface_slopes)
+from .plant.layout import N_CYL_STATE, V, X
 from .scenario import Scenario, _parse
 from .simulate import prepare, run_prepared
 
 CONTROLLERS = ("pid", "smc", "asmc")
 
 # --- constraints --------------------------------------------------------------------------
-PM_MIN_DEG = 45.0          # phase margin of the linearised loop on the design model
+PM_MIN_DEG = 45.0          # phase margin of the loops on the linearised truth model
 GM_MIN_DB = 6.0            # gain margin (both ways: the gain may double or halve)
 CHATTER_MAX_V = 0.05       # mean |u[k] - u[k-1]| per sample, each tuning scenario, noise on
 SETTLE_BAND_M = 2.0e-3     # detuned plant: max |e| over the last second of every hold
@@ -74,6 +79,7 @@ DETUNED_CHANGES: dict[str, dict[str, float]] = {
     "cylinder": {"piston_mass": 1.5 * 20.0},
 }
 PENALTY_WEIGHT = 10.0      # cost per unit of relative constraint violation
+SURFACE_POINTS = 4         # |s| grid of a sliding law's margins (plus 0 and the layer's edge)
 INFEASIBLE_BASE = 20.0     # cost floor of a candidate not simulated (margins violated);
                            # above any feasible cost (ln(MAE/1 mm) = 20 is 500 km)
 
@@ -96,7 +102,8 @@ SEARCH_SPACE: dict[str, tuple[tuple[str, float, float, bool], ...]] = {
              ("k3", 0.5, 300.0, True),                 # 1/s
              ("k2", 0.01, 100.0, True),                # 1/(mm^beta s)
              ("eps", 0.01, 100.0, True),               # mm^(1-alpha)/s
-             ("gamma", 0.1, 1.0e4, True)),             # 1/s^2
+             ("gamma", 0.1, 1.0e4, True),              # 1/s^2
+             ("dead_zone_width", 0.1, 1.5, True)),     # V (sets the composite's gain peak)
 }
 # Gains held fixed (the rest of each section keeps the paper set's value and completion).
 # SMC: k2 and k3 enter the law only as (k2 + k3) s: their sum is tuned, k2 = k3 = sum / 2.
@@ -108,15 +115,16 @@ VARIANTS: dict[str, tuple[str, dict[str, Any], tuple[str, ...]]] = {
     "smc": ("smc", {}, ()),
     "asmc": ("asmc", {}, ()),
     "pid-no-ff": ("pid", {"velocity_feedforward": 0.0}, ("velocity_feedforward",)),
-    "asmc-no-dz": ("asmc", {"dead_zone_compensation": False}, ()),
+    "asmc-no-dz": ("asmc", {"dead_zone_compensation": False}, ("dead_zone_width",)),
     "asmc-no-observer": ("asmc", {"observer": False}, ("gamma",)),
     "asmc-no-dz-no-observer": ("asmc", {"dead_zone_compensation": False, "observer": False},
-                               ("gamma",)),
+                               ("gamma", "dead_zone_width")),
 }
 FIXED_NOTES: dict[str, str] = {
     "pid": "derivative_filter = 0.01 s (paper completion)",
-    "smc": "k2 = k3 (only k2 + k3 enters the law; their sum is tuned)",
-    "asmc": "phi = 1 mm, alpha = beta = 0.6, dead_zone_width = 0.35 V, sigma and the RBF "
+    "smc": "k2 = k3 (only k2 + k3 enters the law; their sum is tuned), pressure_filter = "
+           "0.2 s",
+    "asmc": "phi = 1 mm, alpha = beta = 0.6, pressure_filter = 0.2 s, sigma and the RBF "
             "structure as in the paper set",
 }
 
@@ -188,299 +196,57 @@ def detuned_params(base: Params | None = None) -> Params:
 
 
 # ------------------------------------------------------------- linearised loop and margins
-# Transfer functions are pairs (num, den) of coefficient arrays in ascending powers of z^-1.
-
-def _padd(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    n = max(len(a), len(b))
-    return np.pad(a, (0, n - len(a))) + np.pad(b, (0, n - len(b)))
-
-
-def tf_mul(*tfs: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    num, den = np.array([1.0]), np.array([1.0])
-    for n, d in tfs:
-        num, den = np.convolve(num, n), np.convolve(den, d)
-    return num, den
-
-
-def tf_add(*tfs: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    num, den = np.array([0.0]), np.array([1.0])
-    for n, d in tfs:
-        num, den = _padd(np.convolve(num, d), np.convolve(n, den)), np.convolve(den, d)
-    return num, den
-
-
-def _gain(k: float) -> tuple[np.ndarray, np.ndarray]:
-    return np.array([float(k)]), np.array([1.0])
-
-
-def _integrator(ts: float) -> tuple[np.ndarray, np.ndarray]:
-    """The laws' integral state at sample k: ``Ts sum_{j<k} e_j`` -> ``Ts z^-1/(1 - z^-1)``."""
-    return np.array([0.0, ts]), np.array([1.0, -1.0])
-
-
-DELAY = (np.array([0.0, 1.0]), np.array([1.0]))   # one-sample computation delay
-
-
-@functools.lru_cache(maxsize=16)
-def plant_zoh(ts: float, spool_hz: float | None, spool_zeta: float
-              ) -> tuple[np.ndarray, np.ndarray]:
-    """ZOH-sampled ``1/s`` times the spool's 2nd-order lag (``None``: no lag), unit gain."""
-    from scipy.signal import cont2discrete
-    if spool_hz is None:
-        return np.array([0.0, ts]), np.array([1.0, -1.0])
-    wv = 2.0 * math.pi * spool_hz
-    num, den, _ = cont2discrete(([wv * wv], [1.0, 2.0 * spool_zeta * wv, wv * wv, 0.0]), ts,
-                                method="zoh")
-    num = np.atleast_1d(np.squeeze(num))
-    num[np.abs(num) < 1e-14 * np.max(np.abs(num))] = 0.0
-    return num, np.asarray(den, float)
-
-
-@dataclass(frozen=True)
-class Margins:
-    """Stability margins of one loop ``L(z)`` (negative feedback ``1 + L = 0``)."""
-    stable: bool                 # every closed-loop pole strictly inside the unit circle
-    phase_margin_deg: float      # smallest over the gain crossovers (inf if none)
-    gain_margin_db: float        # smallest |20 log10 |L|| over the phase crossovers (inf if none)
-    crossover_rad_s: float       # gain-crossover frequency of the smallest phase margin
-    max_pole_radius: float
-
-    def meets(self, pm_min: float = PM_MIN_DEG, gm_min: float = GM_MIN_DB) -> bool:
-        return (self.stable and self.phase_margin_deg >= pm_min
-                and self.gain_margin_db >= gm_min)
-
-
-def _wrap180(deg: np.ndarray | float) -> np.ndarray | float:
-    return (np.asarray(deg) + 180.0) % 360.0 - 180.0
-
-
-def loop_margins(num: np.ndarray, den: np.ndarray, ts: float, n_freq: int = 5000) -> Margins:
-    """Gain and phase margins of the sampled loop ``L(z) = num(z^-1) / den(z^-1)``.
-
-    The frequency response is evaluated on ``z = exp(j w Ts)``, ``w`` from 1e-5 of the Nyquist
-    frequency up to it (log grid, Nyquist included). Gain crossovers: ``|L| = 1``; phase
-    crossovers: ``L`` real and negative (phase -180 deg modulo 360), including at Nyquist.
-    The gain margin is the distance in dB from ``|L|`` to 1 at the nearest phase crossover
-    (an upper margin where ``|L| < 1``, a lower one where ``|L| > 1``). Stability is decided
-    from the roots of ``den + num``.
-    """
-    num, den = np.asarray(num, float), np.asarray(den, float)
-    char = _padd(num, den)
-    poles = np.roots(np.trim_zeros(char, "b")) if np.count_nonzero(char) > 1 else np.array([])
-    r_max = float(np.max(np.abs(poles))) if poles.size else 0.0
-    stable = r_max < 1.0 - 1e-9
-    theta = np.concatenate([np.logspace(math.log10(math.pi) - 5, math.log10(math.pi), n_freq)])
-    w = np.exp(-1j * theta)                                   # z^-1 on the unit circle
-    L = np.polyval(num[::-1], w) / np.polyval(den[::-1], w)
-    mag = np.abs(L)
-    ph = np.degrees(np.unwrap(np.angle(L)))
-    # gain crossovers: log|L| changes sign, interpolated in log frequency
-    lm = np.log(mag)
-    pms, wcs = [], []
-    for i in np.nonzero(np.sign(lm[:-1]) != np.sign(lm[1:]))[0]:
-        f = lm[i] / (lm[i] - lm[i + 1])
-        phase = ph[i] + f * (ph[i + 1] - ph[i])
-        pms.append(float(_wrap180(phase + 180.0)))
-        wcs.append(float(theta[i] * (theta[i + 1] / theta[i]) ** f) / ts)
-    # phase crossovers: (phase + 180) / 360 crosses an integer
-    q = (ph + 180.0) / 360.0
-    gms = []
-    for i in np.nonzero(np.floor(q[:-1]) != np.floor(q[1:]))[0]:
-        k = max(np.floor(q[i]), np.floor(q[i + 1]))
-        f = (k - q[i]) / (q[i + 1] - q[i])
-        gms.append(abs(float(lm[i] + f * (lm[i + 1] - lm[i]))) * 20.0 / math.log(10.0))
-    l_nyq = L[-1]
-    if abs(l_nyq.imag) <= 1e-9 * max(abs(l_nyq), 1e-300) and l_nyq.real < 0.0:
-        gms.append(abs(20.0 * math.log10(abs(l_nyq.real))))
-    if pms:
-        j = int(np.argmin(pms))
-        pm, wc = pms[j], wcs[j]
-    else:
-        pm, wc = math.inf, math.nan
-    return Margins(stable=stable, phase_margin_deg=pm,
-                   gain_margin_db=min(gms) if gms else math.inf, crossover_rad_s=wc,
-                   max_pole_radius=r_max)
-
-
-@dataclass(frozen=True)
-class OperatingPoint:
-    """Where the design model is linearised: a cylinder at mid stroke under its static load."""
-    cylinder: str
-    direction: str               # "extend" or "retract"
-    p1: float                    # Pa
-    p2: float                    # Pa
-    flow_gain: float             # g: rod speed per volt beyond the dead zone [m/s per V]
-    full_speed: float            # rod speed at full opening [m/s]
-    slope: float                 # dead-zone slope [1/V]
-
-
-def operating_points(params: Params | None = None) -> list[OperatingPoint]:
-    """Both cylinders at mid stroke in static equilibrium, extending and retracting.
-
-    ``g = k_v * v_full(p1, p2)``: the dead-zone slope beyond the breakpoint times the rod
-    speed at full opening (paper eqs. 2-4 at the static load pressures).
-    """
-    return list(_operating_points(params or Params()))
-
-
-@functools.lru_cache(maxsize=8)
-def _operating_points(params: Params) -> tuple[OperatingPoint, ...]:
-    d = pack_design(params)
-    mid = 0.5 * params.cylinder.stroke
-    y = equilibrium_state(params, mid, mid)
-    out = []
-    for i, cyl in enumerate(("front", "rear")):
-        p1, p2 = float(y[i * N_CYL_STATE + P1]), float(y[i * N_CYL_STATE + P2])
-        for direction, extend, slope in (("extend", True, params.valve.slope_upper),
-                                         ("retract", False, params.valve.slope_lower)):
-            v = float(full_opening_speed(p1, p2, extend, d))
-            out.append(OperatingPoint(cyl, direction, p1, p2, slope * v, v, slope))
-    return tuple(out)
-
-
-def _reach(controller: str, values: dict[str, Any]):
-    """Speed ``r(|s|)`` [mm/s] a sliding law demands at ``|s|`` [mm], and its slope [1/s]."""
-    phi, k3 = values["phi"], values["k3"]
-    if controller == "smc":
-        kl, eps = values["k2"] + k3, values["eps"]
-
-        def speed(x):
-            return kl * x + eps * min(x / phi, 1.0)
-
-        def slope(x):
-            return kl + (eps / phi if x <= phi else 0.0)
-        return speed, slope
-    al, be, eps, k2 = values["alpha"], values["beta"], values["eps"], values["k2"]
-
-    def speed(x):
-        return k3 * x + eps * x ** al * min(x / phi, 1.0) + k2 * x ** (1.0 + be)
-
-    def slope(x):
-        sw = (1.0 + al) * eps * x ** al / phi if x <= phi else al * eps * x ** (al - 1.0)
-        return k3 + sw + (1.0 + be) * k2 * x ** be
-    return speed, slope
-
-
-def surface_slopes(controller: str, values: dict[str, Any], full_speed: float,
-                   n: int = 16) -> list[tuple[float, float]]:
-    """Tangent slopes ``K(|s|) = dr/ds`` [1/s] of a sliding law's reaching terms.
-
-    ``r(s)`` is the speed [mm/s] a law demands for a sliding variable ``s`` [mm] (file units):
-    SMC ``(k2 + k3) s + eps sat(s/phi)``, ASMC ``k3 s + eps |s|^alpha sat(s/phi)
-    + k2 |s|^beta s``. Returned at ``|s| = 0``, on a geometric grid of ``n`` points from
-    ``phi/100`` up to ``s_sat``, where ``r`` reaches the full-opening speed ``full_speed``
-    [m/s] (beyond it the valve saturates and the incremental gain falls), and on both sides of
-    the boundary-layer edge ``|s| = phi``. The margins are taken at the worst of them, so a
-    gain that grows with ``|s|`` (the ASMC's power-rate term) is held to the same margins as
-    a constant one.
-    """
-    speed, slope = _reach(controller, values)
-    phi = values["phi"]
-    v = full_speed * 1e3                                       # mm/s
-    lo, hi = 0.0, phi
-    while speed(hi) < v and hi < 1e6:
-        hi *= 2.0
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if speed(mid) < v else (lo, mid)
-    top = max(hi, phi * (1.0 + 1e-9))
-    grid = {0.0, phi, phi * (1.0 + 1e-9)} | set(np.geomspace(phi / 100.0, top, n).tolist())
-    return [(x, slope(x)) for x in sorted(grid) if x <= top]
-
-
-def controller_tf(controller: str, values: dict[str, Any], ts: float,
-                  surface_slope: float | None = None
-                  ) -> tuple[tuple[np.ndarray, np.ndarray], bool]:
-    """Linear feedback part of a law, from the measured position to the command.
-
-    Returns ``(C(z), per_volt)``: with ``per_volt`` the law outputs volts (PID) and the loop
-    gain carries the plant's ``g``; otherwise it outputs a rod speed [m/s] that the law
-    divides by its own (nominal) ``g``, which cancels the plant's at the operating point.
-
-    * PID: ``C = kp + ki Ts z^-1/(1 - z^-1) + kd a (1 - z^-1) / (Ts (1 - (1 - a) z^-1))``,
-      ``a = Ts / (Tf + Ts)`` (backward-Euler filtered derivative on the measurement).
-    * SMC: ``C = k1 + K (1 + k1 I(z))`` with ``I = Ts z^-1/(1 - z^-1)`` the laws' integral
-      and ``K`` the reaching terms' slope (:func:`surface_slopes`; default: inside the
-      boundary layer, ``k2 + k3 + eps/phi``).
-    * ASMC: ``C = k1 + (K + F(z)) (1 + k1 I(z))``, ``K`` as above (default: at ``|s| = phi``),
-      and the observer as one Gaussian node at its centre (``h = 1``):
-      ``F(z) = gamma Ts z^-1 / (1 - (1 - sigma Ts) z^-1)``, the weight update
-      ``W += Ts (gamma s h - sigma W)`` seen from ``s``; ``F = 0`` with ``observer = false``.
-      The dead-zone inverse composed with the dead zone is the identity beyond the band, so it
-      does not appear.
-    """
-    if controller == "pid":
-        kp, ki, kd = (values["kp"] * 1e3, values["ki"] * 1e3, values["kd"] * 1e3)   # SI
-        a = ts / (values["derivative_filter"] + ts)
-        deriv = (np.array([a / ts, -a / ts]) * kd, np.array([1.0, -(1.0 - a)]))
-        return tf_add(_gain(kp), tf_mul(_gain(ki), _integrator(ts)), deriv), True
-    if controller not in ("smc", "asmc"):
-        raise InputError(f"unknown controller {controller!r}; allowed: {', '.join(KINDS)}")
-    k1 = values["k1"]
-    if surface_slope is None:
-        surface_slope = _reach(controller, values)[1](values["phi"])
-    inner = _gain(surface_slope)
-    if controller == "asmc" and values.get("observer", True):
-        obs = (np.array([0.0, values["gamma"] * ts]),
-               np.array([1.0, -(1.0 - values["sigma"] * ts)]))
-        inner = tf_add(inner, obs)
-    surface = tf_add(_gain(1.0), tf_mul(_gain(k1), _integrator(ts)))
-    return tf_add(_gain(k1), tf_mul(inner, surface)), False
-
-
-def design_loop(controller: str, values: dict[str, Any], op: OperatingPoint,
-                params: Params | None = None, spool: bool = True,
-                surface_slope: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Loop transfer ``L(z) = C(z) z^-1 g P(z)`` on the design model at ``op``.
-
-    ``P`` is the ZOH-sampled integrator times the spool's lag (model.md sec. 4: 20 Hz,
-    zeta 0.8), ``z^-1`` the computation delay; ``g`` is the operating point's flow gain for
-    the PID, and cancels for the SMC and ASMC, whose laws divide by the nominal ``g``.
-    """
-    params = params or Params()
-    ts = params.simulation.sample_time
-    c, per_volt = controller_tf(controller, values, ts, surface_slope)
-    p = plant_zoh(ts, params.valve.spool_frequency if spool else None, params.valve.spool_damping)
-    k = op.flow_gain if per_volt else 1.0
-    loop = [c, _gain(k), p]
-    if params.sensors.computation_delay:
-        loop.append(DELAY)
-    return tf_mul(*loop)
-
 
 @dataclass(frozen=True)
 class PointMargins:
-    """Margins at one operating point (and, for a sliding law, one ``|s|`` [mm])."""
+    """Margins at one operating point, one composite dead-zone gain and, for a sliding law,
+    one ``|s|`` [mm] with the reaching terms' slope there [1/s]."""
     op: OperatingPoint
+    composite_gain: float
     surface_mm: float | None
     surface_slope: float | None
-    margins: Margins
+    margins: LoopMargins
 
 
-def design_margins(controller: str, values: dict[str, Any], params: Params | None = None
-                   ) -> tuple[Margins, list[PointMargins]]:
-    """Worst margins over the operating points (PID: both cylinders, extending and
-    retracting) or over the sliding variable's range (SMC, ASMC: :func:`surface_slopes`)."""
+def design_margins(controller: str, values: dict[str, Any], params: Params | None = None,
+                   design: Params | None = None) -> tuple[LoopMargins, list[PointMargins]]:
+    """Worst margins of a law's loops on the linearised truth model (:mod:`dtaas.linear`).
+
+    Every operating point of :func:`~dtaas.linear.operating_points` (both cylinders, extend
+    and retract, at a hold and moving), for a sliding law at every slope of its reaching terms
+    over ``|s|`` from 0 to valve saturation (:func:`~dtaas.linear.surface_slopes`), and at both
+    ends of the dead-zone composite's gain range above 0 (1 and its peak,
+    :func:`~dtaas.linear.dead_zone_composite_gain_range`; PID and SMC: 1). The phase margin is
+    the worst at gain 1; stability and the gain margin the worst over both gains, so
+    ``GM >= 6 dB`` means the loop stays stable with the plant's gain doubled where the
+    composite's slope peaks. ``params`` is the plant, ``design`` what the laws believe
+    (default: the plant).
+    """
     params = params or Params()
-    ts = params.simulation.sample_time
     ops = operating_points(params)
+    _, k_max = dead_zone_composite_gain_range(values, params) if controller == "asmc" \
+        else (1.0, 1.0)
+    gains = (1.0, k_max) if k_max > 1.0 else (1.0,)
     if controller == "pid":
-        each = [PointMargins(op, None, None, loop_margins(
-            *design_loop(controller, values, op, params), ts)) for op in ops]
+        slopes = [(None, None)]
     else:
-        # the law's own g cancels the plant's: one loop for every point, the |s| range up to
-        # the fastest point's saturation covering the others'
-        op = max(ops, key=lambda o: o.full_speed)
-        each = [PointMargins(op, x, k, loop_margins(
-            *design_loop(controller, values, op, params, surface_slope=k), ts))
-            for x, k in surface_slopes(controller, values, op.full_speed)]
+        fastest = max(op.design_speed for op in ops)
+        slopes = surface_slopes(controller, values, fastest, n=SURFACE_POINTS)
+    each = [PointMargins(op, kg, x, k, fast_margins(controller, values, params, op, k, kg,
+                                                    design))
+            for op in ops for kg in gains for x, k in slopes]
+    at_one = [e.margins for e in each if e.composite_gain == 1.0]
     ms = [e.margins for e in each]
-    worst = Margins(stable=all(m.stable for m in ms),
-                    phase_margin_deg=min(m.phase_margin_deg for m in ms),
-                    gain_margin_db=min(m.gain_margin_db for m in ms),
-                    crossover_rad_s=max((m.crossover_rad_s for m in ms
-                                         if math.isfinite(m.crossover_rad_s)), default=math.nan),
-                    max_pole_radius=max(m.max_pole_radius for m in ms))
+    worst = LoopMargins(stable=all(m.stable for m in ms),
+                        phase_margin_deg=min(m.phase_margin_deg for m in at_one),
+                        gain_margin_db=min(m.gain_margin_db for m in ms),
+                        crossover_rad_s=max((m.crossover_rad_s for m in at_one
+                                             if math.isfinite(m.crossover_rad_s)),
+                                            default=math.nan),
+                        phase_crossover_rad_s=min((m.phase_crossover_rad_s for m in ms
+                                                   if math.isfinite(m.phase_crossover_rad_s)),
+                                                  default=math.nan),
+                        max_pole_radius=max(m.max_pole_radius for m in ms))
     return worst, each
 
 
@@ -491,7 +257,7 @@ class Evaluation:
     """One candidate's cost and every constraint's value."""
     cost: float
     feasible: bool
-    margins: Margins
+    margins: LoopMargins
     simulated: bool = False
     mae_mm: dict[str, tuple[float, float]] = field(default_factory=dict)      # nominal
     chattering_v: dict[str, tuple[float, float]] = field(default_factory=dict)
@@ -526,6 +292,7 @@ class RunSummary:
     chattering: tuple[float, float]       # V per sample, whole run
     fault: bool
     finite: bool
+    limit_cycle: tuple[bool, bool] = (False, False)   # dtaas.limit_cycle, per cylinder
 
 
 def run_summary(controller: str, gains: GainSet, scenario: Scenario, plant: Params,
@@ -551,8 +318,10 @@ def run_summary(controller: str, gains: GainSet, scenario: Scenario, plant: Para
     finite = bool(np.all(np.isfinite(y)) and np.all(np.isfinite(u)))
     if not finite:
         mae = mx = last = [math.inf, math.inf]
+    cycling = limit_cycle(t, x, inp.x_ref, y[:, [V, N_CYL_STATE + V]], inp.v_ref).cycling
     return RunSummary(tuple(mae), tuple(mx), tuple(last), tuple(ch),
-                      fault=bool(np.any(diag[:, :, 3] != 0.0)), finite=finite)
+                      fault=bool(np.any(diag[:, :, 3] != 0.0)), finite=finite,
+                      limit_cycle=(bool(cycling[0]), bool(cycling[1])))
 
 
 @functools.lru_cache(maxsize=1)
@@ -629,7 +398,8 @@ def evaluate(controller: str, x: dict[str, float] | None = None, *, params: Para
         det = run_summary(controller, gains, sc, detuned, params, seed)
         ev.mae_mm[sc.name] = tuple(v * 1e3 for v in nom.mae)
         ev.chattering_v[sc.name] = nom.chattering
-        ev.detuned[sc.name] = {"mae_mm": tuple(v * 1e3 for v in det.mae),
+        ev.detuned[sc.name] = {"limit_cycle": det.limit_cycle,
+                               "mae_mm": tuple(v * 1e3 for v in det.mae),
                                "max_abs_mm": tuple(v * 1e3 for v in det.max_abs),
                                "nominal_max_abs_mm": tuple(v * 1e3 for v in nom.max_abs),
                                "last_second_max_mm": tuple(v * 1e3 for v in det.last_second_max),
@@ -642,6 +412,9 @@ def evaluate(controller: str, x: dict[str, float] | None = None, *, params: Para
             continue
         for i in range(2):
             cyl = ("front", "rear")[i]
+            for plant, run in (("nominal", nom), ("detuned", det)):
+                if run.limit_cycle[i]:
+                    viol[f"{tag} {cyl}: {plant} limit cycle"] = 1.0
             over = max(nom.chattering[i], det.chattering[i]) / CHATTER_MAX_V - 1.0
             if over > 0.0:
                 viol[f"{tag} {cyl}: chattering"] = over
@@ -859,9 +632,12 @@ def header_lines(budget: int, seed: int, verification: dict[str, Verification],
         "(none of them a built-in scenario) and both cylinders; constraints as penalties.",
         f"Regenerate: {command}",
         f"Date: {datetime.date.today().isoformat()}",
-        f"Constraints met: PM >= {PM_MIN_DEG:g} deg and GM >= {GM_MIN_DB:g} dB on the design "
-        "model (PID: both cylinders, extend and retract;",
-        "SMC, ASMC: worst slope of the reaching terms over |s| from 0 to valve saturation),",
+        f"Constraints met: stable, PM >= {PM_MIN_DEG:g} deg and GM >= {GM_MIN_DB:g} dB on the "
+        "linearised truth model (dtaas.linear:",
+        "both cylinders extending and retracting, at a hold and moving; SMC, ASMC: every slope "
+        "of the reaching terms",
+        "over |s| from 0 to valve saturation; ASMC: at the peak gain of the dead-zone "
+        "composite too),",
         f"chattering <= {CHATTER_MAX_V:g} V/sample on every tuning scenario, detuned-plant "
         "check (bulk modulus 0.7 GPa, supply 12 MPa,",
         "dead zone +30 %, friction x2, mass x1.5): no fault, settles within 2 mm, "
@@ -969,17 +745,19 @@ def verification_markdown(gains: GainSet | str = "tuned", seed: int = DEFAULT_SE
     """Margins, chattering and detuned-plant tables of a gain set, as markdown."""
     ver = verify(gains, seed=seed)
     out = ["| controller | worst PM [deg] | worst GM [dB] | crossover [rad/s] | where the PM "
-           "is smallest | linear loop stable | all constraints met |",
-           "|---|---|---|---|---|---|---|"]
+           "is smallest | where the GM is smallest | linear loops stable | all constraints "
+           "met |", "|---|---|---|---|---|---|---|---|"]
     for c, v in ver.items():
         m, ok = v.evaluation.margins, v.evaluation.feasible
-        w = min(v.per_point, key=lambda e: e.margins.phase_margin_deg)
-        where = (f"{w.op.cylinder}, {w.op.direction} "
-                 f"(g = {w.op.flow_gain * 1e3:.2f} mm/s per V)"
-                 if w.surface_mm is None else
-                 f"s = {w.surface_mm:.3g} mm (slope {w.surface_slope:.3g} 1/s)")
+        w = min((e for e in v.per_point if e.composite_gain == 1.0),
+                key=lambda e: e.margins.phase_margin_deg)
+        g = min(v.per_point, key=lambda e: e.margins.gain_margin_db)
+        where = w.op.name + (f", s = {w.surface_mm:.3g} mm (slope {w.surface_slope:.3g} 1/s)"
+                             if w.surface_mm is not None else "")
         out.append(f"| {c.upper()} | {m.phase_margin_deg:.1f} | {m.gain_margin_db:.1f} | "
-                   f"{m.crossover_rad_s:.1f} | {where} | {'yes' if m.stable else 'no'} | "
+                   f"{m.crossover_rad_s:.1f} | {where} | {g.op.name}, composite gain "
+                   f"{g.composite_gain:.2f} ({g.margins.phase_crossover_rad_s:.0f} rad/s) | "
+                   f"{'yes' if m.stable else 'no'} | "
                    f"{'yes' if ok else 'NO: ' + str(v.evaluation.violations)} |")
     out.append("")
     out.append("| controller | tuning scenario | MAE nominal [mm] (front, rear) | chattering "

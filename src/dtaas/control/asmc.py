@@ -6,7 +6,7 @@ from __future__ import annotations
 from numba import njit
 
 from .common import dead_zone_inverse, integrate_allowed, sat
-from .design import drift_speed, full_opening_speed
+from .design import drift_speed, filtered_pressures, full_opening_speed
 from .layout import (DM_KVR, DM_KVS, DM_N, DM_PS, DM_UVR, DM_UVS, G_ALPHA, G_BETA, G_DZ_WIDTH,
                      G_E_SCALE, G_EPS, G_K1, G_K2, G_K3, G_PHI, G_USE_DZ, G_USE_RBF, G_V_SCALE,
                      S_DHAT, S_INTEG, S_SURFACE, S_U)
@@ -21,9 +21,11 @@ def asmc_update(st, g, d, x, p1, p2, xr, vr, dt):
     design model gives it relative degree 0). Power-rate reaching law (eq. 30 corrected):
     ``r = eps |s|^alpha sat(s/phi) + k2 |s|^beta s``. Desired rod speed (eq. 34 corrected)
     ``v_d = -f - f1_hat + vr - k1 e - k3 s - r``; desired opening ``xv_d = v_d / g``; command
-    from the dead-zone inverse (eqs. 12-14 corrected).
+    from the dead-zone inverse (eqs. 12-14 corrected). The design model (``f``, ``g`` and the
+    observer's load-pressure input) sees the filtered measured pressures.
     Units (SI): k1, k3 [1/s], eps [m^(1-alpha)/s], k2 [1/(m^beta s)], phi [m].
     """
+    p1, p2 = filtered_pressures(st, g, p1, p2, dt)
     e = x - xr
     s = e + g[G_K1] * st[S_INTEG]
     a_s = abs(s)

@@ -1,8 +1,16 @@
 """Design model of one cylinder: ``dx/dt = f + g u + d`` (paper eq. 9, corrected).
 
-Built from nominal parameters only; evaluated at the measured pressures. ``g`` is the rod
-speed at full valve opening (paper eqs. 3-4 at the measured load pressure, eq. 2), so it
-never vanishes: the dead zone is not part of it (paper-errata.md, eqs. 6 and 9).
+Built from nominal parameters only; evaluated at the low-pass filtered measured pressures
+(:func:`filtered_pressures`). ``g`` is the rod speed at full valve opening (paper eqs. 3-4 at
+the load pressure, eq. 2), so it never vanishes: the dead zone is not part of it
+(docs/paper-deviations.md, eqs. 6 and 9).
+
+Why filtered: through a turbulent edge the flow is ``Q ~ xv sqrt(dp)``; a law that divides its
+opening by ``g ~ sqrt(dp)`` computed from the pressures of the same sample cancels the valve's
+flow-pressure coefficient ``Kc`` at every frequency, and with it the main damping of the
+cylinder's hydraulic resonance (docs/paper-deviations.md, "Design gain on filtered
+pressures"). Evaluated on pressures filtered well below that resonance, ``g`` still follows
+the load, and ``Kc`` acts at the resonance as it does for a fixed-gain loop.
 """
 
 from __future__ import annotations
@@ -14,7 +22,8 @@ from numba import njit
 
 from ..params import Params
 from .layout import (DM_A1, DM_A2, DM_CI, DM_G_FLOOR, DM_KFLOW, DM_KVR, DM_KVS, DM_L, DM_M, DM_N,
-                     DM_PS, DM_PT, DM_UVR, DM_UVS, DM_ULIM, N_DESIGN)
+                     DM_PS, DM_PT, DM_UVR, DM_UVS, DM_ULIM, G_P_FILTER, N_DESIGN, S_P1_FILT,
+                     S_P2_FILT, S_STARTED)
 
 G_FLOOR = 0.1   # the pressure margin under the root is kept above 10 % of its no-load value
 
@@ -34,8 +43,25 @@ def pack_design(params: Params) -> np.ndarray:
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def filtered_pressures(st, g, p1, p2, dt):
+    """Chamber pressures [Pa] low-pass filtered for the design model.
+
+    First order, time constant ``g[G_P_FILTER]`` [s] (0: no filter), backward Euler as the
+    PID's derivative filter; the filter starts at the first measurement, and again on the
+    first good sample after a fault (the guard clears ``S_STARTED``).
+    """
+    if st[S_STARTED] == 0.0:
+        st[S_P1_FILT], st[S_P2_FILT] = p1, p2
+        st[S_STARTED] = 1.0
+    a = dt / (g[G_P_FILTER] + dt)
+    st[S_P1_FILT] += a * (p1 - st[S_P1_FILT])
+    st[S_P2_FILT] += a * (p2 - st[S_P2_FILT])
+    return st[S_P1_FILT], st[S_P2_FILT]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def full_opening_speed(p1, p2, extend, d):
-    """Rod speed [m/s] at full opening for the measured chamber pressures [Pa].
+    """Rod speed [m/s] at full opening for the chamber pressures p1, p2 [Pa].
 
     Extension (xv > 0), load pressure ``pL = p1 - n p2`` (eq. 2):
     ``v = m Kf sqrt((ps - n pt - pL) / (m^2 + n^3)) / A1`` (eq. 3 with a tank pressure).

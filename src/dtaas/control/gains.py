@@ -1,5 +1,8 @@
 """Gain sets: TOML files in the units the paper's gains are read in (mm and V), converted to
 SI for the laws. Two ship in ``dtaas/data/gains``: ``paper`` (default) and ``tuned``.
+A user's gain file may give any subset of the tables and keys: the rest come from ``paper``
+(as a ``--params`` file merges over the defaults); an unknown table or key or a bad value is
+still a one-line error.
 
 Each key's unit and meaning is in :data:`SCHEMA`; docs/paper-deviations.md explains the
 choices that complete the paper.
@@ -18,11 +21,12 @@ import numpy as np
 
 from ..errors import InputError
 from ..params import Params, check_texts, finite_number, read_toml, shown, shown_name
+from .kernel import STALE_OPEN_MARGIN
 from .layout import (G_ADD_DIST, G_ADD_SURFACE, G_ALPHA, G_BETA, G_CENTRE_RATE, G_DZ_WIDTH,
                      G_E_SCALE, G_EPS, G_GAMMA, G_K1, G_K2, G_K3, G_KD, G_KFF, G_KI, G_KP,
-                     G_MAX_NODES, G_MERGE_DIST, G_P_MAX, G_PHI, G_SIGMA, G_TF, G_TRACK_LIMIT,
-                     G_TRACK_SAMPLES, G_USE_DZ, G_USE_RBF, G_V_SCALE, G_WATCHDOG, G_WIDTH,
-                     G_X_MARGIN, KINDS, N_GAINS, RBF_MAX_NODES)
+                     G_MAX_NODES, G_MERGE_DIST, G_P_FILTER, G_P_MAX, G_PHI, G_SIGMA, G_TF,
+                     G_TRACK_LIMIT, G_TRACK_SAMPLES, G_USE_DZ, G_USE_RBF, G_V_SCALE, G_WATCHDOG,
+                     G_WIDTH, G_X_MARGIN, KINDS, N_GAINS, RBF_MAX_NODES)
 
 MM = 1.0e-3
 
@@ -49,11 +53,17 @@ _SURFACE = {
     "k3": Gain(G_K3, "1/s", 1.0, "surface feedback gain"),
     "eps": Gain(G_EPS, "mm/s", MM, "switching gain of the boundary-layer term"),
     "phi": Gain(G_PHI, "mm", MM, "boundary-layer width of sat(s/phi)"),
+    "pressure_filter": Gain(G_P_FILTER, "s", 1.0, "time constant of the low-pass filter of the "
+                            "chamber pressures the design gain g is evaluated on (0: "
+                            "instantaneous, which cancels the valve's damping)", lo_closed=True),
 }
 SCHEMA: dict[str, dict[str, Gain]] = {
     "safety": {
-        "watchdog_time": Gain(G_WATCHDOG, "s", "samples", "a measurement unchanged bit for bit "
-                              "for this long is stale (0: off)", lo_closed=True),
+        "watchdog_time": Gain(G_WATCHDOG, "s", "samples", "position and both pressures "
+                              "unchanged bit for bit over this much valve-open time (command "
+                              f"more than {STALE_OPEN_MARGIN:g} V beyond a dead-zone "
+                              "breakpoint) are stale, a frozen sensor; a still rod with the "
+                              "valve closed never is (0: off)", lo_closed=True),
         "position_margin": Gain(G_X_MARGIN, "mm", MM, "a position beyond the stroke by more "
                                 "than this is out of range"),
         "tracking_limit": Gain(G_TRACK_LIMIT, "mm", MM, "a tracking error above this that "
@@ -137,14 +147,17 @@ def _to_si(spec: Gain, value: Any, section: dict[str, Any], params: Params) -> f
     return value * spec.to_si
 
 
-def _validate(values: Any, where: str) -> dict[str, dict[str, Any]]:
+def _validate(values: Any, where: str,
+              base: dict[str, dict[str, Any]] | None = None) -> dict[str, dict[str, Any]]:
+    """The checked gains of a parsed file; tables and keys it leaves out are taken from
+    ``base`` (None: the file must give every one)."""
     if not isinstance(values, dict):
         raise InputError(f"{where}: expected tables [safety], [pid], [smc], [asmc]")
     out = {}
     for section, schema in SCHEMA.items():
-        if section not in values:
+        if section not in values and base is None:
             raise InputError(f"{where}: missing table [{section}]")
-        table = values[section]
+        table = values.get(section, {})
         if not isinstance(table, dict):
             raise InputError(f"{where}: [{section}] must be a table of key = value, got "
                              f"{shown(table)}")
@@ -153,11 +166,11 @@ def _validate(values: Any, where: str) -> dict[str, dict[str, Any]]:
             raise InputError(f"{where}: unknown key {section}.{shown_name(sorted(unknown)[0])}; "
                              f"allowed: {', '.join(schema)}")
         missing = [k for k in schema if k not in table]
-        if missing:
+        if missing and base is None:
             raise InputError(f"{where}: missing key {section}.{missing[0]} "
                              f"[{schema[missing[0]].unit}]")
-        for key, spec in schema.items():
-            out.setdefault(section, {})[key] = _check_gain(where, section, key, table[key], spec)
+        out[section] = {key: _check_gain(where, section, key, table[key], spec)
+                        if key in table else base[section][key] for key, spec in schema.items()}
     extra = set(values) - set(SCHEMA) - {"description", "method"}
     if extra:
         raise InputError(f"{where}: unknown table [{shown_name(sorted(extra)[0])}]; allowed: "
@@ -187,11 +200,13 @@ def _check_gain(where: str, section: str, key: str, value: Any, spec: Gain) -> A
 
 
 def load_gains(name_or_path: str | Path = "paper") -> GainSet:
-    """A built-in gain set by name (``paper``, ``tuned``) or a TOML file of the same shape."""
+    """A built-in gain set by name (``paper``, ``tuned``: complete), or a TOML file with any
+    subset of its tables and keys, the rest taken from ``paper``; named after the file stem."""
     if str(name_or_path) in BUILTIN:
         name = str(name_or_path)
         text = resources.files("dtaas").joinpath("data", "gains", f"{name}.toml").read_text("utf-8")
         return GainSet(name, _validate(tomllib.loads(text), f"built-in gains {name!r}"))
     path = Path(name_or_path)
     return GainSet(path.stem, _validate(read_toml(path, "gain"),
-                                        f"gain file {shown_name(path, 4096)}"))
+                                        f"gain file {shown_name(path, 4096)}",
+                                        base=load_gains("paper").values))

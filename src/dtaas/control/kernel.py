@@ -1,9 +1,10 @@
 """One controller sample with its safety guard: the only entry point the loops call.
 
-A non-finite, out-of-range or stale measurement, a reference outside the stroke, or a
-tracking error that stays large without decreasing (a stuck valve) puts the valve in its
-safe state (0 V: closed centre, holding position), sets the fault flag and leaves the law's
-state untouched, so that the controller resumes from where it was when good data return.
+A non-finite, out-of-range or stale measurement (readings frozen while the valve is
+commanded open), a reference outside the stroke, or a tracking error that stays large
+without decreasing (a stuck valve) puts the valve in its safe state (0 V: closed centre,
+holding position), sets the fault flag and leaves the law's state untouched, so that the
+controller resumes from where it was when good data return.
 """
 
 from __future__ import annotations
@@ -13,17 +14,21 @@ import math
 from numba import njit
 
 from .asmc import asmc_update
-from .layout import (ASMC, DM_L, DM_ULIM, FAULT_NONE, FAULT_NONFINITE, FAULT_RANGE,
-                     FAULT_REFERENCE, FAULT_STALE, FAULT_TRACKING, G_TRACK_LIMIT, G_TRACK_SAMPLES,
-                     G_P_MAX, G_WATCHDOG, G_X_MARGIN, PID, S_FAULT, S_FAULT_CODE, S_LAST_P1,
-                     S_LAST_P2, S_LAST_X, S_STALE, S_STARTED, S_TRACK_COUNT, S_TRACK_PHASE,
-                     S_TRACK_REF, SMC)
+from .layout import (ASMC, DM_L, DM_ULIM, DM_UVR, DM_UVS, FAULT_NONE, FAULT_NONFINITE,
+                     FAULT_RANGE, FAULT_REFERENCE, FAULT_STALE, FAULT_TRACKING, G_TRACK_LIMIT,
+                     G_TRACK_SAMPLES, G_P_MAX, G_WATCHDOG, G_X_MARGIN, PID, S_FAULT, S_FAULT_CODE,
+                     S_LAST_P1, S_LAST_P2, S_LAST_U, S_LAST_X, S_STALE, S_STARTED, S_TRACK_COUNT,
+                     S_TRACK_PHASE, S_TRACK_REF, SMC)
 from .pid import pid_update
 from .smc import smc_update
 
 MAX_REFERENCE_SPEED = 10.0   # m/s: far beyond any valve's full-opening speed
 TRACK_CHECK = 50.0           # samples between two looks of the tracking supervision
 TRACK_MIN_STEP = 5.0e-5      # m: progress toward the reference that counts (2.5 x noise)
+# V beyond a design-model dead-zone breakpoint for a command to count as open (stale watchdog):
+# covers breakpoints off by up to 0.8 V (the Monte Carlo ranges), as a command counted open on a
+# valve still shut would trip a healthy still sensor
+STALE_OPEN_MARGIN = 1.0
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -31,7 +36,27 @@ def _fault(st, code):
     st[S_FAULT] = 1.0
     st[S_FAULT_CODE] = code
     st[S_STARTED] = 0.0          # the PID's derivative filter restarts on good data
+    st[S_LAST_U] = 0.0
     return 0.0
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _stale(st, g, d, x, p1, p2):
+    """Stale-sensor watchdog: x [m], p1, p2 [Pa] all bit-identical to the previous sample
+    while the previous command [V] opened the valve (beyond a design-model dead-zone
+    breakpoint by ``STALE_OPEN_MARGIN``), for ``G_WATCHDOG`` such samples since a reading
+    last changed. An open valve moves the rod or changes the pressures, so only a frozen
+    sensor repeats then; a still rod with the valve closed never counts. The count holds
+    while the valve is closed, so a tripped watchdog (which closes it) holds until a reading
+    changes."""
+    if x == st[S_LAST_X] and p1 == st[S_LAST_P1] and p2 == st[S_LAST_P2]:
+        u = st[S_LAST_U]
+        if u > d[DM_UVS] + STALE_OPEN_MARGIN or u < d[DM_UVR] - STALE_OPEN_MARGIN:
+            st[S_STALE] += 1.0
+    else:
+        st[S_STALE] = 0.0
+    st[S_LAST_X], st[S_LAST_P1], st[S_LAST_P2] = x, p1, p2
+    return g[G_WATCHDOG] > 0.0 and st[S_STALE] >= g[G_WATCHDOG]
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -63,12 +88,7 @@ def controller_step(kind, st, g, d, x, p1, p2, xr, vr, dt):
         return _fault(st, FAULT_RANGE)
     if xr < -margin or xr > stroke + margin or abs(vr) > MAX_REFERENCE_SPEED:
         return _fault(st, FAULT_REFERENCE)
-    if x == st[S_LAST_X] and p1 == st[S_LAST_P1] and p2 == st[S_LAST_P2]:
-        st[S_STALE] += 1.0
-    else:
-        st[S_STALE] = 0.0
-    st[S_LAST_X], st[S_LAST_P1], st[S_LAST_P2] = x, p1, p2
-    if g[G_WATCHDOG] > 0.0 and st[S_STALE] >= g[G_WATCHDOG]:
+    if _stale(st, g, d, x, p1, p2):
         return _fault(st, FAULT_STALE)
     if g[G_TRACK_LIMIT] > 0.0 and _tracking_lost(st, g, x, xr):
         return _fault(st, FAULT_TRACKING)
@@ -85,4 +105,5 @@ def controller_step(kind, st, g, d, x, p1, p2, xr, vr, dt):
     st[S_FAULT] = 0.0
     st[S_FAULT_CODE] = FAULT_NONE
     lim = d[DM_ULIM]
-    return min(max(u, -lim), lim)
+    st[S_LAST_U] = min(max(u, -lim), lim)
+    return st[S_LAST_U]

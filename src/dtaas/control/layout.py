@@ -10,7 +10,9 @@ KINDS = {"pid": PID, "smc": SMC, "asmc": ASMC}
 
 # --- state vector -----------------------------------------------------------------------------
 (S_FAULT, S_FAULT_CODE, S_LAST_X, S_LAST_P1, S_LAST_P2, S_STALE, S_SURFACE, S_DHAT, S_NODES,
- S_INTEG, S_DFILT, S_XPREV, S_STARTED, S_U, S_TRACK_COUNT, S_TRACK_REF, S_TRACK_PHASE) = range(17)
+ S_INTEG, S_DFILT, S_XPREV, S_STARTED, S_U, S_TRACK_COUNT, S_TRACK_REF, S_TRACK_PHASE,
+ S_P1_FILT, S_P2_FILT, S_LAST_U) = range(20)   # S_P*_FILT: low-pass filtered pressures [Pa]
+# S_LAST_U: the guard's previous command [V] (0 V after a fault), for the stale watchdog
 RBF_MAX_NODES = 40
 RBF_DIM = 3                                    # network input: error, reference velocity, load p
 S_CENTRES = 20                                 # RBF_MAX_NODES x RBF_DIM centres
@@ -35,7 +37,8 @@ G_K1, G_K2, G_K3, G_EPS, G_PHI = G0, G0 + 1, G0 + 2, G0 + 3, G0 + 4
 (G_ALPHA, G_BETA, G_DZ_WIDTH, G_GAMMA, G_SIGMA, G_E_SCALE, G_V_SCALE, G_WIDTH, G_ADD_DIST,
  G_ADD_SURFACE, G_MERGE_DIST, G_CENTRE_RATE, G_MAX_NODES, G_USE_DZ, G_USE_RBF) = range(G0 + 5,
                                                                                       G0 + 20)
-N_GAINS = G0 + 20
+G_P_FILTER = G0 + 20     # SMC and ASMC: time constant of the design model's pressure filter [s]
+N_GAINS = G0 + 21
 
 # --- design model vector (nominal parameters only) ----------------------------------------------
 (DM_A1, DM_A2, DM_N, DM_M, DM_PS, DM_PT, DM_KFLOW, DM_KVR, DM_KVS, DM_UVR, DM_UVS, DM_ULIM,

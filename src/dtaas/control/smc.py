@@ -6,7 +6,7 @@ from __future__ import annotations
 from numba import njit
 
 from .common import integrate_allowed, sat
-from .design import drift_speed, full_opening_speed
+from .design import drift_speed, filtered_pressures, full_opening_speed
 from .layout import (DM_KVR, DM_KVS, DM_ULIM, G_EPS, G_K1, G_K2, G_K3, G_PHI, S_INTEG,
                      S_SURFACE)
 
@@ -18,9 +18,10 @@ def smc_update(st, g, d, x, p1, p2, xr, vr, dt):
     ``e = x - xr`` (eq. 21), ``s = e + k1 int(e)`` (eq. 20). Reaching law (23) plus the
     equivalent control of (26), as the paper combines them in (34):
     ``u = (-f + vr - k1 e - (k2 + k3) s - eps sat(s/phi)) / g``, with ``g`` the flow gain of
-    the command beyond the dead zone [m/s per V] at the measured pressures.
+    the command beyond the dead zone [m/s per V] at the filtered measured pressures.
     k1, k2, k3 [1/s], eps [m/s], phi [m].
     """
+    p1, p2 = filtered_pressures(st, g, p1, p2, dt)
     e = x - xr
     s = e + g[G_K1] * st[S_INTEG]
     num = (-drift_speed(p1, p2, d) + vr - g[G_K1] * e - (g[G_K2] + g[G_K3]) * s

@@ -1,1 +1,1 @@
-"""The built-in truth model of the platform (model.md sec. 2)."""
+"""The built-in truth model of the platform (docs/model.md)."""

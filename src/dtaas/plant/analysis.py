@@ -5,7 +5,7 @@ Pure functions used by the physics and numerics tests, and useful when studying 
 * :func:`finite_difference_jacobian` linearises :func:`~dtaas.plant.model.rhs` about a state;
 * :func:`hydraulic_stiffness` and :func:`hydraulic_natural_frequency` give the analytic
   oil-spring stiffness ``k_h = beta (A1^2/V1 + A2^2/V2)`` and ``omega_h = sqrt(k_h / m)``
-  (model.md sec. 4), :func:`platform_natural_frequencies` the two modes of the coupled beam;
+  (docs/model.md sec. 12), :func:`platform_natural_frequencies` the two modes of the coupled beam;
 * :func:`steady_flow_state` solves the valve and chamber flows for the rod speed and chamber
   pressures at a constant opening and load (the truth-model counterpart of paper eq. 3);
 * :func:`chamber_inflows`, :func:`fluid_content` and :func:`rk4_with_ledger` keep the books of
@@ -63,7 +63,7 @@ def finite_difference_jacobian(y: np.ndarray, u: np.ndarray, dist: np.ndarray, k
 
 def chamber_volumes(params: Params, x: float) -> tuple[float, float]:
     """Cap- and rod-side volumes [m^3] at rod position ``x`` [m]: ``V01 + A1 x``,
-    ``V02 + A2 (L - x)`` (model.md sec. 2)."""
+    ``V02 + A2 (L - x)`` (docs/model.md sec. 5)."""
     c = params.cylinder
     return (c.dead_volume_cap + c.area_cap * x,
             c.dead_volume_rod + c.area_rod * (c.stroke - x))
@@ -100,7 +100,7 @@ def platform_natural_frequencies(params: Params, x_front: float, x_rear: float) 
 def chamber_inflows(y, i, dist, k):
     """Net oil inflow [m^3/s] into the cap and rod chambers of cylinder ``i``, apart from the
     piston's displacement: valve edges and null leakage, cross-piston leakage, external leakage
-    and port relief (model.md sec. 2).
+    and port relief (docs/model.md sec. 5).
 
     The disturbance leak ``dist[i, D_LEAK]`` is counted at full strength: valid while the
     cap-side pressure is well above tank (the model fades it out only near tank pressure).

@@ -89,7 +89,7 @@ def pack(params: Params) -> np.ndarray:
 
 
 def platform_matrices(params: Params) -> tuple[float, float, float, float, float]:
-    """Mass matrix entries [kg] and static rod loads [N] of the platform (model.md sec. 2).
+    """Mass matrix entries [kg] and static rod loads [N] of the platform (docs/model.md sec. 6).
 
     With ``a = 1/2 + e_cg/l1`` and ``b = 1/2 - e_cg/l1`` the rigid beam gives
     ``M11 = M a^2 + I/l1^2 + mp``, ``M12 = M a b - I/l1^2``, ``M22 = M b^2 + I/l1^2 + mp``,

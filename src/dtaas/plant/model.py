@@ -1,6 +1,6 @@
 """Truth model of the two-cylinder platform: pure, compiled functions of (state, input, params).
 
-Sub-models follow model.md sec. 2 and the paper's equation numbers. Every function is a
+Sub-models follow docs/model.md secs. 3-6 and the paper's equation numbers. Every function is a
 numba ``njit`` kernel with an on-disk cache and without ``fastmath`` (bit-reproducible); with
 ``NUMBA_DISABLE_JIT=1`` the same source runs as plain Python.
 
@@ -60,7 +60,7 @@ def dead_zone(u, u_vr, u_vs, k_vr, k_vs):
 
 @njit(**_JIT)
 def orifice_flow(k_flow, opening, dp, p_cr):
-    """Turbulent orifice flow with laminar regularisation [m^3/s] (model.md sec. 2).
+    """Turbulent orifice flow with laminar regularisation [m^3/s] (docs/model.md sec. 4).
 
     ``Q = Cd w xv sqrt(2/rho) dp / (dp^2 + p_cr^2)^(1/4)``; ``k_flow`` is ``Cd w_max sqrt(2/rho)``.
     """
@@ -178,7 +178,7 @@ def spool_reference(u, dist, i, k):
 def cylinder_rates(y, i, u, dist, k, dydt):
     """Hydraulic and spool derivatives of cylinder ``i``; returns its net hydraulic force [N].
 
-    Chamber continuity (model.md sec. 2):
+    Chamber continuity (docs/model.md sec. 5):
     ``dp1/dt = beta/V1 (Q_PA - Q_AT - A1 v - Ci (p1-p2) - Ce p1 - Q_relief - Q_leak)``,
     ``dp2/dt = beta/V2 (Q_PB - Q_BT + A2 v + Ci (p1-p2) - Ce p2 - Q_relief)``.
     """
@@ -244,7 +244,7 @@ def _rhs(y, xv_ref0, xv_ref1, dist, k, dydt):
     """``rhs`` with the spool references given (inlined into the integrators)."""
     f1 = _cylinder_rates(y, 0, xv_ref0, dist, k, dydt) - k[K_G1]
     f2 = _cylinder_rates(y, 1, xv_ref1, dist, k, dydt) - k[K_G2]
-    # rigid platform: [M11 M12; M12 M22] acc = F - G (model.md sec. 2), M^-1 packed
+    # rigid platform: [M11 M12; M12 M22] acc = F - G (docs/model.md sec. 6), M^-1 packed
     im12 = k[K_IM12]
     dydt[V] = k[K_IM11] * f1 + im12 * f2
     dydt[N_CYL_STATE + V] = im12 * f1 + k[K_IM22] * f2
