@@ -97,13 +97,14 @@ def tuned_documents():
 
 @pytest.mark.parametrize("cylinder", CYLINDERS)
 def test_tuned_gains_the_claims_of_paper_deviations_md(tuned_documents, cylinder):
-    """docs/paper-deviations.md reports, for the tuned set: the paper's ranking holds on the
-    disturbance scenarios, and is reversed on `target` (the PID with feed-forward wins)."""
-    for name in ("step-disturbance", "target-disturbance"):
+    """docs/paper-deviations.md reports, for the tuned set (margins on the truth model): the
+    paper's ranking is reversed on `target` and `target-disturbance` (PID < SMC < ASMC), and
+    the ASMC has the smallest error only on the front cylinder of `step-disturbance`."""
+    for name in ("target", "target-disturbance"):
         doc = tuned_documents[name]
         key = PRIMARY_KEYS[doc["controllers"]["asmc"]["primary"]]
         pid, smc, asmc = (doc["controllers"][c][cylinder][key] for c in CONTROLLERS)
-        assert asmc < smc < pid, name
-    doc = tuned_documents["target"]
-    pid, smc, asmc = (doc["controllers"][c][cylinder]["mean_abs_error_mm"] for c in CONTROLLERS)
-    assert pid < smc < asmc
+        assert pid < smc < asmc, name
+    doc = tuned_documents["step-disturbance"]
+    pid, smc, asmc = (doc["controllers"][c][cylinder]["max_abs_error_mm"] for c in CONTROLLERS)
+    assert (asmc < min(pid, smc)) is (cylinder == "front")

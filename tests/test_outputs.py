@@ -147,6 +147,20 @@ def test_a_baseline_of_zero_or_not_settled_gives_no_percentage_and_the_sign_is_s
     assert chatter[-2:] == [f"- {NOTE_MARKS['zero_baseline']}", "50.0"]
 
 
+def test_a_near_zero_baseline_gives_the_ratio_not_a_percentage():
+    """An overshoot of 0.005 % against 1.1 % is not a "-20836 %" gain: beyond ten times the
+    baseline the cell shows the ratio, with its note; within ten times, the percentage."""
+    doc = _doc({"pid": _metrics(4.0, overshoot_percent=0.2),
+                "smc": _metrics(4.0, overshoot_percent=0.005),
+                "asmc": _metrics(1.0, overshoot_percent=1.1)})
+    table = comparison_table(doc)
+    row = next(line for line in table.splitlines() if line.startswith("overshoot") and
+               "front" in line)
+    cells = [c.strip() for c in row.split("  ") if c.strip()]
+    assert cells[-2:] == ["-450.0", f"x220 {NOTE_MARKS['ratio']}"]
+    assert f"{NOTE_MARKS['ratio']} the ASMC's value is more than ten times" in table
+
+
 def test_not_settled_is_said_only_of_a_settling_time():
     m = _metrics(None, overshoot_percent=None)
     assert value_cell(m, "settling_time_s") == ("not settled", None)

@@ -162,8 +162,11 @@ NOTES = {
                    "sample): no percentage",
     "no_step": "no overshoot (null): the window holds no step larger than its band",
     "zero_baseline": "the baseline is 0: no percentage",
+    "ratio": "the ASMC's value is more than ten times the baseline's: shown as the ratio "
+             "(x N), a percentage of a near-zero baseline says nothing",
 }
 NOTE_MARKS = {key: f"({chr(ord('a') + i)})" for i, key in enumerate(NOTES)}
+RATIO_SHOWN = 10.0   # beyond this ratio to the baseline a cell shows the ratio, not a %
 GAIN_LEGEND = ("ASMC vs X [% lower] = (X - ASMC) / X x 100: positive when the ASMC's value is "
                "lower, the better way for every metric here (errors, times, overshoot, effort, "
                "chattering)")
@@ -207,6 +210,8 @@ def gain_cell(better: dict, baseline: dict, key: str,
     why = why_b or why_a or ("zero_baseline" if a == 0.0 else None)
     if why:
         return f"- {NOTE_MARKS[why]}", why
+    if b > RATIO_SHOWN * a > 0.0:
+        return f"x{b / a:.3g} {NOTE_MARKS['ratio']}", "ratio"
     return f"{improvement_percent(b, a):{spec}}", None
 
 
