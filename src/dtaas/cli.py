@@ -240,6 +240,66 @@ def report(out: Path, params_file, gains: str, overwrite: bool) -> int:
     return _faults_exit_code(faults)
 
 
+@cli.command()
+@click.option("--controllers", default=",".join(CONTROLLERS), show_default=True,
+              help="Comma-separated controllers.")
+@click.option("--design-params", "design_file",
+              type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="TOML file of what the controllers believe [default: the --params plant].")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path),
+              default=Path("results/margins"), show_default=True)
+@common_options
+def margins(controllers: str, design_file, out: Path, params_file, gains: str,
+            overwrite: bool) -> None:
+    """Stability margins of each controller's loops on the linearised truth model, per
+    operating point (the tuning's constraints; docs/tuning.md sec. 2), with Bode and Nyquist
+    figures."""
+    import json
+
+    from .experiment import text_table
+    from .margins import bode_figure, margin_rows, nyquist_figure
+    from .plotting import save
+    from .tuning import GM_MIN_DB, PM_MIN_DEG
+    names = [c.strip() for c in controllers.split(",") if c.strip()]
+    unknown = [c for c in names if c not in CONTROLLERS]
+    if unknown or not names:
+        raise InputError(f"--controllers {controllers!r}: unknown controller "
+                         f"{(unknown or [''])[0]!r}; allowed: {', '.join(CONTROLLERS)}")
+    plant = load_params(params_file)
+    design = load_params(design_file) if design_file else None
+    gain_set = load_gains(gains)
+    folder = OutputFolder(out, overwrite)
+    described = (f"gains '{gain_set.name}', plant {params_file or 'nominal'}, design model "
+                 f"{design_file or 'the plant'}")
+    doc = {"gains": gain_set.name, "plant": str(params_file or "nominal"),
+           "design": str(design_file or "the plant"),
+           "constraints": {"phase_margin_deg": PM_MIN_DEG, "gain_margin_db": GM_MIN_DB},
+           "controllers": {}}
+    fmt = lambda v: f"{v:.1f}"  # noqa: E731
+    with folder as stage:
+        for c in names:
+            _progress(f"linearising the {c.upper()} loops ...")
+            rows = margin_rows(c, gain_set.values[c], plant, design)
+            doc["controllers"][c] = rows
+            click.echo(f"\n{c.upper()}, {described}\n")
+            click.echo(text_table(
+                ["operating point", "PM [deg]", "GM [dB]", "at composite gain",
+                 "crossover [rad/s]", "GM read at [rad/s]", "stable", "meets"],
+                [[r["operating_point"], fmt(r["phase_margin_deg"]), fmt(r["gain_margin_db"]),
+                  f"{r['gain_margin_at_composite_gain']:.2f}", fmt(r["crossover_rad_s"]),
+                  fmt(r["phase_crossover_rad_s"]), "yes" if r["stable"] else "NO",
+                  "yes" if r["meets"] else "NO"] for r in rows]))
+            title = f" ({described})"
+            save(bode_figure(c, gain_set.values[c], plant, design, title), stage / f"bode-{c}.png")
+            save(nyquist_figure(c, gain_set.values[c], plant, design, title),
+                 stage / f"nyquist-{c}.png")
+        (stage / "margins.json").write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+    click.echo(f"\n(PM >= {PM_MIN_DEG:g} deg at the first crossover, GM >= {GM_MIN_DB:g} dB at "
+               f"every phase crossover, worst over the reaching terms' slopes and the dead-zone "
+               f"composite's gains; docs/tuning.md sec. 2)")
+    click.echo(f"wrote margins.json, bode-*.png, nyquist-*.png to {out}")
+
+
 def _warnings_as_lines(entry):
     """Run ``entry`` with dtaas's warnings (:class:`PlausibilityWarning`) shown as one line
     ``dtaas: warning: ...`` on stderr; other warnings as before."""

@@ -350,7 +350,8 @@ def law_coefficients(controller: str, values: dict[str, Any], params: Params,
 
 def controller_model(controller: str, values: dict[str, Any], params: Params,
                      op: OperatingPoint, cylinder: int, surface_slope: float | None = None,
-                     composite_gain: float = 1.0) -> control.StateSpace:
+                     composite_gain: float = 1.0, design: Params | None = None
+                     ) -> control.StateSpace:
     """A law's linearisation at ``op``: from its cylinder's measured ``x, p1, p2`` [m, Pa, Pa]
     to the spool reference it commands [fraction of full opening], ``d xv_cmd / d y``.
 
@@ -361,11 +362,13 @@ def controller_model(controller: str, values: dict[str, Any], params: Params,
       demanded opening at the operating point and ``d g = (dg/dp1 d p1f + dg/dp2 d p2f)``;
       ``v_d`` also holds the drift ``-f = Ci (p1f - p2f) / A1``. The ASMC's output is scaled
       by ``composite_gain`` (:func:`dead_zone_composite_gain_range`).
-    ``surface_slope`` [1/s]: the reaching terms' slope (default: at ``|s| = phi``).
+    ``surface_slope`` [1/s]: the reaching terms' slope (default: at ``|s| = phi``);
+    ``design``: what the law believes (default: the plant ``params``).
     """
     ts = params.simulation.sample_time
     s_path, f_path = _law_parts(controller, _key(values), ts, surface_slope)
-    cx, c1, c2 = law_coefficients(controller, values, params, op, cylinder, composite_gain)
+    cx, c1, c2 = law_coefficients(controller, values, params, op, cylinder, composite_gain,
+                                  design)
     return _row([cx * s_path, c1 * f_path, c2 * f_path],
                 dict(inputs=[f"y[{3 * cylinder + r}]" for r in range(3)],
                      outputs=[f"xv_cmd[{cylinder}]"]))
@@ -522,14 +525,17 @@ def fast_margins(controller: str, values: dict[str, Any], params: Params, op: Op
 
 def loop_transfer(controller: str, values: dict[str, Any], params: Params,
                   op: OperatingPoint, surface_slope: float | None = None,
-                  composite_gain: float = 1.0) -> control.StateSpace:
+                  composite_gain: float = 1.0, design: Params | None = None
+                  ) -> control.StateSpace:
     """``L = -K_i P_i`` of ``op``'s cylinder ``i`` with the other loop closed by its own
-    law (same gains, same slope and composite gain), as a discrete state-space system."""
+    law (same gains, same slope and composite gain), as a discrete state-space system;
+    ``params`` is the plant, ``design`` what the laws believe (default: the plant)."""
     i, j = op.cylinder, 1 - op.cylinder
     plant = sampled_plant(params, op)
     own = control.ss(controller_model(controller, values, params, op, i, surface_slope,
-                                      composite_gain), outputs=["loop_out"])
-    other = controller_model(controller, values, params, op, j, surface_slope, composite_gain)
+                                      composite_gain, design), outputs=["loop_out"])
+    other = controller_model(controller, values, params, op, j, surface_slope, composite_gain,
+                             design)
     # signals of the same name connect: the plant's outputs to both laws, the other law to
     # its valve; cylinder i's valve input and its law's output stay open
     g = control.interconnect([plant, own, other], inplist=[f"xv_cmd[{i}]"],
