@@ -115,6 +115,7 @@ def test_report_never_turns_a_settling_inside_the_band_into_a_gain(report):
     comparison columns say "- (a)" instead of a percentage (both tables)."""
     out = report
     text = (out / "report.md").read_text()
+    judged = 0
     for name in ("step", "step-large", "sine", "step-disturbance", "target",
                  "target-disturbance"):
         ctrl = json.loads((out / name / "metrics.json").read_text())["controllers"]
@@ -132,6 +133,8 @@ def test_report_never_turns_a_settling_inside_the_band_into_a_gain(report):
                 for cell, other in pairs:
                     if start["asmc"] or start[other]:
                         assert cell == "- (a)", (name, row)
+                        judged += 1
+    assert judged > 0          # the paper ASMC settles from the start on step-disturbance
 
 
 def test_overwrite_replaces_earlier_results_as_a_whole(tmp_path):
@@ -179,3 +182,12 @@ def test_a_first_run_says_it_is_compiling(tmp_path, capsys, monkeypatch):
     assert "compiling" not in capsys.readouterr().err
     assert main(["run", "step", "--controller", "pid", "--out", str(tmp_path / "r")]) == 0
     assert "compiling the simulator once" in capsys.readouterr().err.splitlines()[0]
+
+
+@pytest.mark.parametrize("argv", [["run", "step", "--params", "."], ["compare"],
+                                  ["run", "step", "--controller", "lqr"]])
+def test_bad_options_and_a_folder_as_params_file_end_in_one_line(argv, capsys):
+    assert main(argv) == 2
+    err = [line for line in capsys.readouterr().err.splitlines()
+           if not line.startswith("compiling the simulator")]
+    assert len(err) == 1 and err[0].startswith("dtaas") and "error:" in err[0]

@@ -25,7 +25,7 @@ def test_fault_outcome_is_in_spec_or_detected_and_safe(name, controller, gains):
     r = simulate(load_scenario(name, P), controller, params=P, gains=load_gains(gains))
     o = judge(r)
     assert o.acceptable, o
-    rated = P.sensors.pressure_range / P.supply.relief_pressure
+    rated = P.supply.rated_pressure / P.supply.relief_pressure
     assert o.finite and o.stroke_ok and o.peak_pressure_ratio <= rated
 
 

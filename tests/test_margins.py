@@ -29,7 +29,9 @@ def test_margins_command_writes_what_the_tuning_checks(tmp_path, capsys):
     assert worst.gain_margin_db < GM_MIN_DB
     failing = [r for r in rows if not r["meets"]]
     assert failing and all(r["operating_point"].startswith("front") for r in failing)
-    assert "NO" in printed and "front extend (hold)" in printed
+    for r in rows:
+        line = next(ln for ln in printed.splitlines() if ln.startswith(r["operating_point"]))
+        assert line.rstrip().endswith("NO") is (not r["meets"]), line
     for name in ("bode-pid.png", "nyquist-pid.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

@@ -111,7 +111,7 @@ def tuned():
 def test_tuned_file_states_method_command_date_and_constraints():
     text = resources.files("dtaas").joinpath("data", "gains", "tuned.toml").read_text("utf-8")
     header = "\n".join(line for line in text.splitlines() if line.startswith("#"))
-    for needle in ("Method: differential evolution", "Regenerate: python -m dtaas.tuning",
+    for needle in ("Method: differential evolution", "Regenerate: dtaas tune --budget",
                    "Date: 20", "Constraints met: stable, PM >= 45 deg and GM >= 6 dB on the "
                    "linearised truth model"):
         assert needle in header, needle
@@ -261,14 +261,16 @@ def test_tune_runs_its_budget_and_is_deterministic(monkeypatch):
 @pytest.mark.slow
 def test_the_regenerate_command_reproduces_the_shipped_gain_file(tmp_path):
     """The command in tuned.toml's header writes tuned.toml again, line for line but the
-    date (about 8 minutes on two cores)."""
+    date and the output path (about 5 minutes on two cores)."""
     import shlex
+    from dtaas.cli import main
     text = resources.files("dtaas").joinpath("data", "gains", "tuned.toml").read_text("utf-8")
     command = next(line for line in text.splitlines() if line.startswith("# Regenerate: "))
     argv = shlex.split(command.removeprefix("# Regenerate: "))
-    assert argv[:3] == ["python", "-m", "dtaas.tuning"]
+    assert argv[:2] == ["dtaas", "tune"]
     out = tmp_path / "tuned.toml"
-    argv[argv.index("--write") + 1] = str(out)
-    assert T._main(argv[3:]) == 0
+    shipped = argv[argv.index("--out") + 1]
+    argv[argv.index("--out") + 1] = str(out)
+    assert main(argv[1:]) == 0
     strip = lambda s: [ln for ln in s.splitlines() if not ln.startswith("# Date: ")]  # noqa: E731
-    assert strip(out.read_text("utf-8")) == strip(text)
+    assert strip(out.read_text("utf-8").replace(str(out), shipped)) == strip(text)

@@ -712,7 +712,7 @@ def params_oracle(data: Any) -> bool:
             merged[table][key] = v
     s, c, v, p = merged["supply"], merged["cylinder"], merged["valve"], merged["platform"]
     if not (s["tank_pressure"] < s["supply_pressure"] < s["relief_pressure"]
-            and c["rod"] < c["bore"]
+            < s["rated_pressure"] and c["rod"] < c["bore"]
             and -v["command_limit"] < v["deadzone_lower"] < 0 < v["deadzone_upper"]
             < v["command_limit"]
             and abs(p["cg_offset"]) < p["spacing"] / 2):

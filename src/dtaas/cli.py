@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 import sys
+import time
 import warnings
 from pathlib import Path
 
@@ -149,6 +150,8 @@ def faults(controllers, params_file, gains: str) -> int:
         for result in run_controllers(sc, controllers or CONTROLLERS, params=params,
                                       gains=gain_set, progress=_progress).values():
             outcomes.append(judge(result))
+    click.echo(f"\nfault scenarios, gains '{gain_set.name}', plant "
+               f"{params_file or 'nominal'}, {_integrator(params)}\n")
     click.echo(outcome_table(outcomes))
     return 0 if all(o.acceptable for o in outcomes) else 1
 
@@ -176,7 +179,7 @@ def robustness(scenario: str, runs: int, seed: int, workers, out: Path | None, p
     (ranges relative to it, dtaas.batch.PERTURBATIONS)."""
     import json
 
-    from .experiment import text_table
+    from .experiment import study_provenance, text_table
     from .limit_cycle import RULE
     from .plotting import robustness_figure, save
     from .robustness import robustness_study, runs_table
@@ -206,10 +209,13 @@ def robustness(scenario: str, runs: int, seed: int, workers, out: Path | None, p
                                         + "\n", encoding="utf-8")
         summary = {k: study[k] for k in ("scenario", "metric", "runs", "seed", "gains")}
         summary.update(base_plant=plant, ranges=study["ranges"], limit_cycle_rule=rule,
-                       summary=study["summary"], errors=study["errors"])
+                       summary=study["summary"], errors=study["errors"],
+                       provenance=study_provenance(base, Inputs(scenario, params_file, gains),
+                                                   scenario=sc.name, gains=gain_set.name,
+                                                   seed=seed))
         (stage / "summary.json").write_text(json.dumps(summary, indent=2) + "\n",
                                             encoding="utf-8")
-        save(robustness_figure(study), stage / "robustness.png")
+        save(robustness_figure(study, plant), stage / "robustness.png")
     click.echo(f"\n{sc.name}: {study['metric']} over {runs} plants (seed {seed}) drawn around "
                f"the base plant {plant}, gains '{gain_set.name}', {_integrator(base)}\n")
     click.echo(text_table(["parameter", "kind", "low", "high", "base", "drawn", "unit"], ranges))
@@ -240,6 +246,103 @@ def report(out: Path, params_file, gains: str, overwrite: bool) -> int:
     return _faults_exit_code(faults)
 
 
+def _controller_list(text: str) -> list[str]:
+    """``--controllers`` as a list: comma-separated names of built-in controllers."""
+    names = [c.strip() for c in text.split(",") if c.strip()]
+    unknown = [c for c in names if c not in CONTROLLERS]
+    if unknown or not names:
+        raise InputError(f"--controllers {text!r}: unknown controller "
+                         f"{(unknown or [''])[0]!r}; allowed: {', '.join(CONTROLLERS)}")
+    return names
+
+
+class _TuningProgress:
+    """A progress bar per controller on a terminal (tqdm), one line per generation
+    otherwise; remembers how far the tuning got."""
+
+    def __init__(self) -> None:
+        self.where = "before the first generation"
+        self.bar = None
+        self.tty = sys.stderr.isatty()
+
+    def generation(self, controller: str, gen: int, total: int, cost: float) -> None:
+        self.where = f"{controller} generation {gen}/{total}"
+        if not self.tty:
+            return
+        from tqdm import tqdm
+        if self.bar is None or self.bar.desc != controller:
+            self.close()
+            self.bar = tqdm(total=total, desc=controller, unit="gen", file=sys.stderr)
+        self.bar.set_postfix_str(f"cost {cost:.4f}")
+        self.bar.update(gen - self.bar.n)
+
+    def line(self, text: str) -> None:
+        """A progress line of the tuner; on a terminal the bar shows the generations."""
+        if self.tty and " generation " in text:
+            return
+        self.close()
+        _progress(text)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+@cli.command()
+@click.option("--controllers", default=",".join(CONTROLLERS), show_default=True,
+              help="Comma-separated controllers to tune (the others keep the paper gains).")
+@click.option("--budget", type=click.IntRange(24, 10 ** 7), default=1440, show_default=True,
+              help="Cost evaluations per controller (multiples of the population, 24).")
+@click.option("--seed", type=click.IntRange(0, 2 ** 32 - 1), default=1, show_default=True)
+@click.option("--workers", type=click.IntRange(1, 256), default=None,
+              help="Worker processes [default: every core]; the result does not depend on it.")
+@click.option("--design-params", "design_file",
+              type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="TOML file of what the controllers believe [default: the --params plant].")
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="Gain file to write.")
+@_plant_and_gains[0]
+@click.option("--overwrite", is_flag=True, help="Replace the --out file if it exists.")
+def tune(controllers: str, budget: int, seed: int, workers, design_file, out: Path,
+         params_file, overwrite: bool) -> int:
+    """Tune the controllers by one method, budget and constraints (docs/tuning.md) and write
+    a gain file; the controllers not tuned keep the paper gains. Ctrl-C stops it and writes
+    nothing."""
+    import os
+
+    from .tuning import tune_all, write_tuned_set
+    names = _controller_list(controllers)
+    if out.exists() and not overwrite:
+        raise InputError(f"--out {out}: exists; choose another file or pass --overwrite")
+    if not out.parent.is_dir() or not os.access(out.parent, os.W_OK):
+        raise InputError(f"--out {out}: the folder {out.parent} does not exist or is not "
+                         f"writable")
+    plant = load_params(params_file)
+    design = load_params(design_file) if design_file else None
+    command = " ".join(["dtaas tune", f"--controllers {','.join(names)}" if names != list(
+        CONTROLLERS) else "", f"--budget {budget} --seed {seed}",
+        f"--params {params_file}" if params_file else "",
+        f"--design-params {design_file}" if design_file else "",
+        f"--out {out} --overwrite"]).replace("  ", " ").replace("  ", " ")
+    progress = _TuningProgress()
+    t0 = time.monotonic()
+    try:
+        values = tune_all(budget, seed, progress.line, workers or os.cpu_count() or 1,
+                          tuple(names), params=plant, design=design,
+                          on_generation=progress.generation)
+        write_tuned_set(out, values, budget=budget, seed=seed, command=command, params=plant,
+                        design=design, overwrite=overwrite)
+    except KeyboardInterrupt:
+        progress.close()
+        click.echo(f"dtaas: tuning interrupted at {progress.where}, after "
+                   f"{time.monotonic() - t0:.0f} s; nothing written to {out}", err=True)
+        return 130
+    progress.close()
+    click.echo(f"wrote {out} ({time.monotonic() - t0:.0f} s)")
+    return 0
+
+
 @cli.command()
 @click.option("--controllers", default=",".join(CONTROLLERS), show_default=True,
               help="Comma-separated controllers.")
@@ -256,23 +359,23 @@ def margins(controllers: str, design_file, out: Path, params_file, gains: str,
     figures."""
     import json
 
-    from .experiment import text_table
+    from .experiment import study_provenance, text_table, user_file
     from .margins import bode_figure, margin_rows, nyquist_figure
     from .plotting import save
     from .tuning import GM_MIN_DB, PM_MIN_DEG
-    names = [c.strip() for c in controllers.split(",") if c.strip()]
-    unknown = [c for c in names if c not in CONTROLLERS]
-    if unknown or not names:
-        raise InputError(f"--controllers {controllers!r}: unknown controller "
-                         f"{(unknown or [''])[0]!r}; allowed: {', '.join(CONTROLLERS)}")
+    names = _controller_list(controllers)
     plant = load_params(params_file)
     design = load_params(design_file) if design_file else None
     gain_set = load_gains(gains)
     folder = OutputFolder(out, overwrite)
     described = (f"gains '{gain_set.name}', plant {params_file or 'nominal'}, design model "
                  f"{design_file or 'the plant'}")
-    doc = {"gains": gain_set.name, "plant": str(params_file or "nominal"),
+    doc = {"provenance": study_provenance(plant, Inputs(None, params_file, gains), scenario=None,
+                                          gains=gain_set.name, seed=None),
+           "gains": gain_set.name, "plant": str(params_file or "nominal"),
            "design": str(design_file or "the plant"),
+           "design_sha256": user_file(design_file, "parameter")["sha256"] if design_file
+           else None,
            "constraints": {"phase_margin_deg": PM_MIN_DEG, "gain_margin_db": GM_MIN_DB},
            "controllers": {}}
     fmt = lambda v: f"{v:.1f}"  # noqa: E731
@@ -333,8 +436,11 @@ def main(argv: list[str] | None = None) -> int:
     except click.exceptions.Abort:
         click.echo("dtaas: aborted", err=True)
         return 1
-    except click.ClickException as err:
-        err.show()
+    except click.ClickException as err:      # a bad option or argument: one line too
+        command = f" {err.ctx.command_path.removeprefix('dtaas').strip()}" if getattr(
+            err, "ctx", None) else ""
+        click.echo(f"dtaas{command}: error: {err.format_message()}".replace(" :", ":"),
+                   err=True)
         return 2
     return code if isinstance(code, int) else 0
 

@@ -80,7 +80,7 @@ def _packaged(*parts: str) -> dict:
     return {"builtin": True, "path": None, "sha256": _sha256(res.read_bytes, "/".join(parts))}
 
 
-def _user_file(path: str | Path, what: str) -> dict:
+def user_file(path: str | Path, what: str) -> dict:
     """A user's file: its path as given and the SHA-256 of its content."""
     return {"builtin": False, "path": str(path),
             "sha256": _sha256(Path(path).read_bytes, f"{what} file {path}")}
@@ -90,13 +90,13 @@ def scenario_source(name_or_path: str) -> dict:
     """Where a scenario came from: ``builtin``, ``path`` (None for a built-in), ``sha256``."""
     name = str(name_or_path)
     group = next((g for g in ("scenarios", "faults") if name in builtin_names(g)), None)
-    return _packaged(group, f"{name}.toml") if group else _user_file(name, "scenario")
+    return _packaged(group, f"{name}.toml") if group else user_file(name, "scenario")
 
 
 def gains_source(name_or_path: str) -> dict:
     """Where a gain set came from: ``builtin``, ``path`` (None for a built-in), ``sha256``."""
     name = str(name_or_path)
-    return _packaged("gains", f"{name}.toml") if name in BUILTIN_GAINS else _user_file(name,
+    return _packaged("gains", f"{name}.toml") if name in BUILTIN_GAINS else user_file(name,
                                                                                         "gain")
 
 
@@ -116,19 +116,26 @@ def parameter_overrides(params: Params) -> dict:
 def provenance(result: Result, inputs: Inputs = Inputs()) -> dict:
     """What produced a result (docs/outputs.md): dtaas version, scenario, parameter file and
     overrides, gain set, seed and integrator; files ``inputs`` does not name are null."""
+    return study_provenance(result.params, inputs, scenario=result.scenario.name,
+                            gains=result.gains, seed=result.seed)
+
+
+def study_provenance(params: Params, inputs: Inputs, *, scenario: str | None, gains: str,
+                     seed: int | None) -> dict:
+    """:func:`provenance` of a study on the plant ``params`` (a robustness study's base, the
+    plant of ``dtaas margins``); ``scenario`` and ``seed`` None where there is none."""
     unknown = {"builtin": None, "path": None, "sha256": None}
     params_file = ({"path": None, "sha256": None} if inputs.params_file is None else
-                   _user_file(inputs.params_file, "parameter"))
-    sim = result.params.simulation
+                   user_file(inputs.params_file, "parameter"))
+    sim = params.simulation
     return {
         "dtaas_version": version("dtaas"),
-        "scenario": {"name": result.scenario.name,
+        "scenario": {"name": scenario,
                      **(scenario_source(inputs.scenario) if inputs.scenario else unknown)},
         "params": {"path": params_file["path"], "sha256": params_file["sha256"],
-                   "overrides": parameter_overrides(result.params)},
-        "gains": {"name": result.gains,
-                  **(gains_source(inputs.gains) if inputs.gains else unknown)},
-        "seed": result.seed,
+                   "overrides": parameter_overrides(params)},
+        "gains": {"name": gains, **(gains_source(inputs.gains) if inputs.gains else unknown)},
+        "seed": seed,
         "simulation": {"integrator": sim.integrator, "rtol": sim.rtol, "substeps": sim.substeps,
                        "sample_time_s": sim.sample_time},
     }

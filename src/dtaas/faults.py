@@ -1,8 +1,8 @@
 """Fault injection: the built-in fault scenarios and the judgement of each run.
 
 A run is *safe* when no state is NaN, no chamber pressure exceeds the components' rated
-pressure (taken as the pressure sensors' full scale, ``sensors.pressure_range``, 25 MPa
-nominal), and both rods stay within their stroke. The peak is also shown against the port
+pressure (``supply.rated_pressure``, 25 MPa nominal), and both rods stay within their
+stroke. The peak is also shown against the port
 relief setting: the relief is the hardware's protection, and under an impact load its
 override lets the pressure exceed the setting (the 50 kN step of ``fault-load-step`` reaches
 1.11 times the 17.5 MPa setting with the valve held closed; every controller lowers that by
@@ -58,7 +58,7 @@ def judge(result: Result) -> FaultOutcome:
     finite = all(bool(np.all(np.isfinite(a))) for a in arrays)
     peak = float(max(np.max(result.p1), np.max(result.p2)) / relief) if finite else np.inf
     stroke_ok = finite and bool(result.x.min() >= 0.0 and result.x.max() <= stroke)
-    rated = result.params.sensors.pressure_range / relief        # as a ratio to the relief
+    rated = result.params.supply.rated_pressure / relief         # as a ratio to the relief
     safe = finite and peak <= rated and stroke_ok
     codes = sorted({int(c) for c in np.unique(result.fault) if c > 0})
     cycle = result_limit_cycle(result)

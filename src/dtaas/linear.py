@@ -88,11 +88,15 @@ class OperatingPoint:
 
 def _moving_state(params: Params, k: np.ndarray, y: np.ndarray, i: int, speed: float
                   ) -> np.ndarray:
-    """``y`` with cylinder ``i`` moving steadily at ``speed`` [m/s]: the spool opening and
-    chamber pressures at which the valve and chamber flows carry that speed against the static
-    load and the friction (:func:`~dtaas.plant.analysis.steady_flow_state`)."""
+    """``y`` with cylinder ``i`` moving steadily at ``speed`` [m/s] (at most half its
+    full-opening speed): the spool opening and chamber pressures at which the valve and
+    chamber flows carry that speed against the static load and the friction
+    (:func:`~dtaas.plant.analysis.steady_flow_state`)."""
     load = (k[K_G1], k[K_G2])[i] + friction_force(speed, k)
     sign = 1.0 if speed > 0.0 else -1.0
+    full = abs(steady_flow_state(params, sign, load)[0])
+    speed = sign * min(abs(speed), 0.5 * full)     # a slow valve: half its full-open speed
+    load = (k[K_G1], k[K_G2])[i] + friction_force(speed, k)
     opening = sign * brentq(lambda xv: steady_flow_state(params, sign * xv, load)[0] - speed,
                             1e-3, 1.0, xtol=1e-12, rtol=1e-12)
     _, p1, p2 = steady_flow_state(params, opening, load)
@@ -242,19 +246,21 @@ def surface_slopes(controller: str, values: dict[str, Any], full_speed: float,
 
 
 
-def dead_zone_composite_gain_range(values: dict[str, Any], params: Params) -> tuple[float, float]:
+def dead_zone_composite_gain_range(values: dict[str, Any], params: Params,
+                                   design: Params | None = None) -> tuple[float, float]:
     """Smallest and largest local gain ``d xv_ref / d xv_d`` of the ASMC's dead-zone inverse
-    followed by the dead zone of the design model (equal breakpoints): 0 well inside the
-    smoothing band, 1 beyond it, and a peak near its edges (where the inverse's blend
-    already crosses the breakpoint while the demanded opening is still small).
-    Without the inverse (PID, SMC, ``dead_zone_compensation = false``) the range is (1, 1)
-    relative to the dead zone's slope beyond the band."""
+    (on the ``design`` model's breakpoints; default: the plant's) followed by the plant's dead
+    zone: 0 well inside the smoothing band, 1 beyond it (for equal breakpoints), and a peak
+    near its edges (where the inverse's blend already crosses the breakpoint while the
+    demanded opening is still small). Without the inverse (PID, SMC,
+    ``dead_zone_compensation = false``) the range is (1, 1) relative to the dead zone's slope
+    beyond the band."""
     if not values.get("dead_zone_compensation", False):
         return 1.0, 1.0
-    v = params.valve
+    v, b = params.valve, (design or params).valve
     xv = np.linspace(-0.2, 0.2, 40001)
-    u = np.array([dead_zone_inverse(x, v.deadzone_lower, v.deadzone_upper, v.slope_lower,
-                                    v.slope_upper, values["dead_zone_width"]) for x in xv])
+    u = np.array([dead_zone_inverse(x, b.deadzone_lower, b.deadzone_upper, b.slope_lower,
+                                    b.slope_upper, values["dead_zone_width"]) for x in xv])
     out = np.where(u > v.deadzone_upper, v.slope_upper * (u - v.deadzone_upper),
                    np.where(u < v.deadzone_lower, v.slope_lower * (u - v.deadzone_lower), 0.0))
     gain = np.gradient(out, xv)

@@ -150,12 +150,18 @@ class Supply(_Group):
                             "above the setting (20 L/min per MPa)", "docs/model.md sec. 5")
     relief_smoothing: float = _p(5.0e4, "Pa", "width of the smooth relief opening",
                                  "numerical smoothing")
+    rated_pressure: float = _p(25.0e6, "Pa", "rated pressure of the cylinders, valve and "
+                               "hoses: a run whose chamber pressure exceeds it is unsafe "
+                               "(dtaas faults)", "25 MPa class components above the 17.5 MPa "
+                               "relief and its override (ISO 4413)")
 
     def _check_combinations(self, where: str) -> None:
-        if not self.tank_pressure < self.supply_pressure < self.relief_pressure:
-            raise InputError(f"{where}: need tank_pressure < supply_pressure < relief_pressure, "
-                             f"got {self.tank_pressure:g} Pa, {self.supply_pressure:g} Pa, "
-                             f"{self.relief_pressure:g} Pa")
+        if not (self.tank_pressure < self.supply_pressure < self.relief_pressure
+                < self.rated_pressure):
+            raise InputError(f"{where}: need tank_pressure < supply_pressure < relief_pressure "
+                             f"< rated_pressure, got {self.tank_pressure:g} Pa, "
+                             f"{self.supply_pressure:g} Pa, {self.relief_pressure:g} Pa, "
+                             f"{self.rated_pressure:g} Pa")
 
 
 @dataclass(frozen=True, kw_only=True)

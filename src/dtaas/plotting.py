@@ -242,14 +242,25 @@ def disturbance_figure(result, inputs: str) -> Figure:
     return fig
 
 
-def robustness_figure(study: dict) -> Figure:
-    """Distribution of the paper metric over the perturbed plants, per controller and rod."""
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4.5), constrained_layout=True)
+def robustness_figure(study: dict, base: str = "nominal") -> Figure:
+    """Distribution of the paper metric over the drawn plants, per controller and rod: boxes
+    over the healthy runs (no limit cycle on either rod), the runs in a limit cycle as red
+    crosses beside them and counted under the controller's name; ``base`` names the plant
+    drawn around (the ``--params`` file or "nominal")."""
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.8), constrained_layout=True)
+    names = list(study["values"])
+    cycling = {c: [any(study["limit_cycles"][c][k][i] for k in CYLINDERS)
+                   for i in range(study["runs"])] for c in names}
     for ax, cyl in zip(axes, CYLINDERS):
-        names = list(study["values"])
-        data = [[v for v in study["values"][c][cyl] if v is not None] for c in names]
+        data = [[v for v, bad in zip(study["values"][c][cyl], cycling[c])
+                 if v is not None and not bad] for c in names]
         box = ax.boxplot(data, patch_artist=True)
-        ax.set_xticks(range(1, len(names) + 1), [LABELS.get(c, c) for c in names])
+        for j, c in enumerate(names, start=1):
+            bad = [v for v, b in zip(study["values"][c][cyl], cycling[c]) if b and v is not None]
+            ax.plot([j + 0.3] * len(bad), bad, "x", color="tab:red", ms=6,
+                    label="run in a limit cycle" if bad and j == 1 else None)
+        ax.set_xticks(range(1, len(names) + 1),
+                      [f"{LABELS.get(c, c)}\n({sum(cycling[c])} limit cycles)" for c in names])
         for patch, name in zip(box["boxes"], names):
             patch.set_facecolor(COLOURS.get(name, "0.8"))
             patch.set_alpha(0.6)
@@ -257,8 +268,10 @@ def robustness_figure(study: dict) -> Figure:
         ax.set_title(f"{cyl} cylinder")
         ax.set_ylabel(study["metric"])
         ax.grid(True, alpha=0.3, which="both")
-    fig.suptitle(f"{study['scenario']}: {study['runs']} perturbed plants (seed {study['seed']}), "
-                 f"gains: {study['gains']}")
+        if any(any(v) for v in cycling.values()):
+            ax.legend(loc="best", fontsize=7)
+    fig.suptitle(f"{study['scenario']}: {study['runs']} plants drawn around {base} (seed "
+                 f"{study['seed']}), gains: {study['gains']}; boxes: healthy runs")
     return fig
 
 

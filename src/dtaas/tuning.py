@@ -26,10 +26,9 @@ The method (docs/tuning.md):
   mass must stay fault-free, settle, keep its error bounded, respect the chattering limit
   and show no sustained limit cycle.
 
-``python -m dtaas.tuning --write PATH`` regenerates a gain file (``--force`` to replace one);
-``--ablation JSON`` tunes the ablation variants; ``--verify-report GAINS`` and ``--report``
-print the tables of docs/tuning.md. The CLI can call :func:`tune`, :func:`tune_all`,
-:func:`verify` and :func:`write_gain_file` directly.
+``dtaas tune --out PATH`` tunes and writes a gain file (:func:`tune_all`,
+:func:`write_tuned_set`); ``python -m dtaas.tuning --ablation JSON`` tunes the ablation
+variants, ``--verify-report GAINS`` and ``--report`` print the tables of docs/tuning.md.
 """
 
 from __future__ import annotations
@@ -69,14 +68,13 @@ CHATTER_MAX_V = 0.05       # mean |u[k] - u[k-1]| per sample, each tuning scenar
 SETTLE_BAND_M = 2.0e-3     # detuned plant: max |e| over the last second of every hold
 DETUNED_MAX_RATIO = 2.0    # detuned plant: max |e| <= ratio * nominal max |e| + allowance
 DETUNED_MAX_ALLOW_M = 2.0e-3
-DETUNED_CHANGES: dict[str, dict[str, float]] = {
-    "fluid": {"bulk_modulus": 0.7e9},                   # nominal 1.0e9 Pa
-    "supply": {"supply_pressure": 12.0e6},              # nominal 16 MPa
-    "valve": {"deadzone_lower": -1.5 * 1.3,             # dead zone +30 % (both breakpoints)
-              "deadzone_upper": 1.2 * 1.3},
-    "friction": {"coulomb": 2 * 800.0, "viscous": 2 * 5.0e3},          # friction x2
-    "platform": {"mass": 1.5 * 2000.0, "pitch_inertia": 1.5 * 1.04e3},  # mass x1.5
-    "cylinder": {"piston_mass": 1.5 * 20.0},
+DETUNED_FACTORS: dict[str, dict[str, float]] = {     # the tuned-for plant's value times
+    "fluid": {"bulk_modulus": 0.7},                     # 1.0e9 -> 0.7e9 Pa nominal
+    "supply": {"supply_pressure": 0.75},                # 16 -> 12 MPa nominal
+    "valve": {"deadzone_lower": 1.3, "deadzone_upper": 1.3},   # dead zone +30 %
+    "friction": {"coulomb": 2.0, "viscous": 2.0},       # friction x2
+    "platform": {"mass": 1.5, "pitch_inertia": 1.5},    # mass x1.5
+    "cylinder": {"piston_mass": 1.5},
 }
 PENALTY_WEIGHT = 10.0      # cost per unit of relative constraint violation
 SURFACE_POINTS = 4         # |s| grid of a sliding law's margins (plus 0 and the layer's edge)
@@ -191,8 +189,12 @@ def tuning_scenarios(params: Params | None = None) -> list[Scenario]:
 
 
 def detuned_params(base: Params | None = None) -> Params:
-    """The detuned plant of the robustness check (:data:`DETUNED_CHANGES`)."""
-    return (base or Params()).replace(**DETUNED_CHANGES)
+    """The detuned plant of the robustness check: ``base`` (default: nominal) with the
+    factors of :data:`DETUNED_FACTORS`."""
+    base = base or Params()
+    return base.replace(**{table: {key: getattr(getattr(base, table), key) * factor
+                                   for key, factor in keys.items()}
+                           for table, keys in DETUNED_FACTORS.items()})
 
 
 # ------------------------------------------------------------- linearised loop and margins
@@ -219,13 +221,15 @@ def design_margins(controller: str, values: dict[str, Any], params: Params | Non
     :func:`~dtaas.linear.dead_zone_composite_gain_range`; PID and SMC: 1). The phase margin is
     the worst at gain 1; stability and the gain margin the worst over both gains, so
     ``GM >= 6 dB`` means the loop stays stable with the plant's gain doubled where the
-    composite's slope peaks. ``params`` is the plant, ``design`` what the laws believe
-    (default: the plant).
+    composite's slope peaks. Checking the two ends covers the gains between them as long as
+    the loop is stable on an interval of gains that holds both (an assumption, not checked
+    point by point). ``params`` is the plant, ``design`` what the laws believe (default: the
+    plant).
     """
     params = params or Params()
     ops = operating_points(params)
-    _, k_max = dead_zone_composite_gain_range(values, params) if controller == "asmc" \
-        else (1.0, 1.0)
+    _, k_max = (dead_zone_composite_gain_range(values, params, design)
+                if controller == "asmc" else (1.0, 1.0))
     gains = (1.0, k_max) if k_max > 1.0 else (1.0,)
     if controller == "pid":
         slopes = [(None, None)]
@@ -365,18 +369,20 @@ def file_keys(controller: str) -> set[str]:
 
 
 def evaluate(controller: str, x: dict[str, float] | None = None, *, params: Params | None = None,
-             seed: int = DEFAULT_SEED, base: GainSet | None = None,
-             scenarios: list[Scenario] | None = None, full: bool = False,
-             overrides: dict[str, Any] | None = None) -> Evaluation:
+             design: Params | None = None, seed: int = DEFAULT_SEED,
+             base: GainSet | None = None, scenarios: list[Scenario] | None = None,
+             full: bool = False, overrides: dict[str, Any] | None = None) -> Evaluation:
     """Cost and constraints of one candidate (``x``: free gains in the file's units; ``None``:
-    the gains of ``base`` as they are).
+    the gains of ``base`` as they are) on the plant ``params`` (default: nominal), with the
+    controllers believing ``design`` (default: the plant); the detuned check detunes the plant.
 
     Margins first: a candidate that violates them is not simulated (its cost is
     :data:`INFEASIBLE_BASE` plus the penalty). ``full`` simulates regardless.
     """
     params = params or Params()
+    design = design or params
     values = gain_values(controller, x or {}, base, overrides)
-    worst, _ = design_margins(controller, values[controller], params)
+    worst, _ = design_margins(controller, values[controller], params, design)
     viol: dict[str, float] = {}
     if not worst.stable:
         viol["linear loop unstable"] = 1.0 + worst.max_pole_radius
@@ -394,8 +400,8 @@ def evaluate(controller: str, x: dict[str, float] | None = None, *, params: Para
     detuned = detuned_params(params)
     logs = []
     for sc in scenarios:
-        nom = run_summary(controller, gains, sc, params, params, seed)
-        det = run_summary(controller, gains, sc, detuned, params, seed)
+        nom = run_summary(controller, gains, sc, params, design, seed)
+        det = run_summary(controller, gains, sc, detuned, design, seed)
         ev.mae_mm[sc.name] = tuple(v * 1e3 for v in nom.mae)
         ev.chattering_v[sc.name] = nom.chattering
         ev.detuned[sc.name] = {"limit_cycle": det.limit_cycle,
@@ -459,13 +465,14 @@ def _bounds(variant: str) -> list[tuple[float, float]]:
 class _Objective:
     """Picklable cost function of the encoded free gains (for the worker processes)."""
 
-    def __init__(self, variant: str, seed: int) -> None:
-        self.variant, self.seed = variant, seed
+    def __init__(self, variant: str, seed: int, params: Params | None,
+                 design: Params | None) -> None:
+        self.variant, self.seed, self.params, self.design = variant, seed, params, design
 
     def __call__(self, z: np.ndarray) -> float:
         controller, overrides, _ = VARIANTS[self.variant]
-        return evaluate(controller, _decode(self.variant, z), seed=self.seed,
-                        overrides=overrides).cost
+        return evaluate(controller, _decode(self.variant, z), params=self.params,
+                        design=self.design, seed=self.seed, overrides=overrides).cost
 
 
 def initial_population(variant: str, seed: int, size: int | None = None) -> np.ndarray:
@@ -487,7 +494,10 @@ def round_gains(x: dict[str, float], digits: int = 3) -> dict[str, float]:
 
 
 def tune(controller: str, budget: int = DEFAULT_BUDGET, seed: int = DEFAULT_SEED,
-         progress: Callable[[str], None] | None = None, workers: int = 1) -> dict[str, float]:
+         progress: Callable[[str], None] | None = None, workers: int = 1, *,
+         params: Params | None = None, design: Params | None = None,
+         on_generation: Callable[[str, int, int, float], None] | None = None
+         ) -> dict[str, float]:
     """Tune one controller; returns its free gains (file units, rounded to 3 digits).
 
     ``controller`` is ``pid``, ``smc``, ``asmc`` or an ablation variant of :data:`VARIANTS`
@@ -496,7 +506,10 @@ def tune(controller: str, budget: int = DEFAULT_BUDGET, seed: int = DEFAULT_SEED
     Differential evolution, ``best1bin``, mutation (0.5, 1), recombination 0.7, population
     :data:`POPULATION`, ``budget // POPULATION - 1`` generations after the initial population
     (so exactly ``POPULATION * (budget // POPULATION)`` cost evaluations), no polish.
-    ``progress`` receives one line per generation.
+    ``progress`` receives one line per generation, ``on_generation(controller, generation,
+    generations, best cost)`` the same as numbers (a progress bar). ``params``: the plant
+    tuned for (default: nominal); ``design``: what the controllers believe (default: the
+    plant).
     """
     from scipy.optimize import differential_evolution
     if controller not in VARIANTS:
@@ -508,6 +521,8 @@ def tune(controller: str, budget: int = DEFAULT_BUDGET, seed: int = DEFAULT_SEED
 
     def callback(intermediate_result):
         gen[0] += 1
+        if on_generation is not None:
+            on_generation(controller, gen[0], generations, float(intermediate_result.fun))
         if progress is not None:
             best = _decode(controller, intermediate_result.x)
             progress(f"{controller} generation {gen[0]}/{generations}: cost "
@@ -516,7 +531,7 @@ def tune(controller: str, budget: int = DEFAULT_BUDGET, seed: int = DEFAULT_SEED
                      + f" ({time.monotonic() - t0:.0f} s)")
 
     res = differential_evolution(
-        _Objective(controller, seed), _bounds(controller), strategy="best1bin",
+        _Objective(controller, seed, params, design), _bounds(controller), strategy="best1bin",
         maxiter=generations, popsize=population,
         init=initial_population(controller, seed, population),
         mutation=(0.5, 1.0), recombination=0.7, seed=seed, polish=False, tol=0.0, atol=0.0,
@@ -528,7 +543,7 @@ def tune(controller: str, budget: int = DEFAULT_BUDGET, seed: int = DEFAULT_SEED
     best = round_gains(_decode(controller, res.x))
     for j in order:
         cand = round_gains(_decode(controller, res.population[j]))
-        ev = evaluate(kind, cand, seed=seed, overrides=overrides)
+        ev = evaluate(kind, cand, params=params, design=design, seed=seed, overrides=overrides)
         if ev.feasible:
             best = cand
             break
@@ -575,18 +590,46 @@ def write_gain_file(path: str | Path, values: dict[str, dict[str, Any]], header:
                     method: str = "", overwrite: bool = False) -> Path:
     """Write a gain file; refuses to replace an existing file unless ``overwrite``.
 
-    The text is validated (read back as a gain set) before anything is written.
+    The text is validated (read back as a gain set) before anything is written, and written
+    to a temporary file beside ``path`` that replaces it in one step: an interrupted write
+    leaves the earlier file (or none), never half a file.
     """
+    import os
+    import tempfile
     import tomllib
     from .control.gains import _validate
     path = Path(path)
     if path.exists() and not overwrite:
-        raise InputError(f"gain file {path}: exists; pass overwrite=True (CLI: --force) to "
-                         f"replace it")
+        raise InputError(f"gain file {path}: exists; pass overwrite=True (CLI: --overwrite) "
+                         f"to replace it")
     text = gain_file_text(values, header, tuned, description, method)
     _validate(tomllib.loads(text), f"gain file {path}")
-    path.write_text(text, encoding="utf-8")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
     return path
+
+
+def write_tuned_set(path: str | Path, values: dict[str, dict[str, Any]], *, budget: int,
+                    seed: int, command: str, params: Params | None = None,
+                    design: Params | None = None, overwrite: bool = False) -> Path:
+    """Verify a tuned gain table and write it as a gain file whose header states the method,
+    the constraints met and ``command``, the command that regenerates it."""
+    ver = verify(GainSet("tuned", values), seed=seed, params=params, design=design)
+    return write_gain_file(path, values, header_lines(budget, seed, ver, command),
+                           tuned={c: file_keys(c) for c in CONTROLLERS},
+                           description="tuned gains: one method, same effort and constraints "
+                                       "for every controller (docs/tuning.md)",
+                           method=f"differential evolution, {budget} evaluations per "
+                                  f"controller, seed {seed}, constraints PM>=45 deg, GM>=6 dB "
+                                  f"on the linearised truth model, chattering<=0.05 V/sample, "
+                                  f"no limit cycle, detuned-plant check",
+                           overwrite=overwrite)
 
 
 # ------------------------------------------------------------------------ verification
@@ -599,24 +642,27 @@ class Verification:
 
 
 def verify(gains: GainSet | str = "tuned", controllers: tuple[str, ...] = CONTROLLERS,
-           seed: int = DEFAULT_SEED) -> dict[str, Verification]:
-    """Margins, chattering and detuned-plant check of a gain set's controllers."""
+           seed: int = DEFAULT_SEED, params: Params | None = None,
+           design: Params | None = None) -> dict[str, Verification]:
+    """Margins, chattering and detuned-plant check of a gain set's controllers (plant
+    ``params``, design model ``design``: as :func:`evaluate`)."""
     gains = load_gains(gains) if isinstance(gains, str) else gains
     out = {}
     for c in controllers:
-        ev = evaluate(c, None, seed=seed, base=gains, full=True)
-        _, each = design_margins(c, gains.values[c])
+        ev = evaluate(c, None, params=params, design=design, seed=seed, base=gains, full=True)
+        _, each = design_margins(c, gains.values[c], params, design)
         out[c] = Verification(c, ev, each)
     return out
 
 
 def tune_all(budget: int = DEFAULT_BUDGET, seed: int = DEFAULT_SEED,
              progress: Callable[[str], None] | None = None, workers: int = 1,
-             controllers: tuple[str, ...] = CONTROLLERS) -> dict[str, dict[str, Any]]:
-    """Tune every controller; returns the complete gain table (paper set + tuned gains)."""
+             controllers: tuple[str, ...] = CONTROLLERS, **kwargs) -> dict[str, dict[str, Any]]:
+    """Tune every controller; returns the complete gain table (paper set + tuned gains).
+    ``kwargs`` (``params``, ``design``, ``on_generation``) go to :func:`tune`."""
     values = copy.deepcopy(_paper().values)
     for c in controllers:
-        values[c] = gain_values(c, tune(c, budget, seed, progress, workers))[c]
+        values[c] = gain_values(c, tune(c, budget, seed, progress, workers, **kwargs))[c]
     return values
 
 
@@ -784,8 +830,6 @@ def verification_markdown(gains: GainSet | str = "tuned", seed: int = DEFAULT_SE
 
 def _main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m dtaas.tuning", description=__doc__.split("\n")[0])
-    ap.add_argument("--write", metavar="PATH", help="tune and write the gain file")
-    ap.add_argument("--force", action="store_true", help="overwrite an existing gain file")
     ap.add_argument("--budget", type=int, default=DEFAULT_BUDGET)
     ap.add_argument("--seed", type=int, default=DEFAULT_SEED)
     ap.add_argument("--workers", type=int, default=2)
@@ -799,23 +843,6 @@ def _main(argv: list[str] | None = None) -> int:
                     "detuned-plant tables of a gain set (markdown)")
     a = ap.parse_args(argv)
     say = lambda s: print(s, file=sys.stderr, flush=True)   # noqa: E731
-    if a.write:
-        if Path(a.write).exists() and not a.force:
-            raise SystemExit(f"{a.write} exists; pass --force to replace it")
-        values = tune_all(a.budget, a.seed, say, a.workers)
-        gs = GainSet("tuned", values)
-        ver = verify(gs, seed=a.seed)
-        cmd = (f"python -m dtaas.tuning --write {a.write} --force --budget {a.budget} "
-               f"--seed {a.seed} --workers {a.workers}")
-        write_gain_file(a.write, values, header_lines(a.budget, a.seed, ver, cmd),
-                        tuned={c: file_keys(c) for c in CONTROLLERS},
-                        description="tuned gains: one method, same effort and constraints "
-                                    "for every controller (docs/tuning.md)",
-                        method=f"differential evolution, {a.budget} evaluations per controller,"
-                               f" seed {a.seed}, constraints PM>=45 deg, GM>=6 dB, chattering"
-                               f"<=0.05 V/sample, detuned-plant check",
-                        overwrite=a.force)
-        say(f"wrote {a.write}")
     if a.verify:
         for c, v in verify(a.verify, seed=a.seed).items():
             ev = v.evaluation

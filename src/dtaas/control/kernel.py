@@ -35,7 +35,7 @@ STALE_OPEN_MARGIN = 1.0
 def _fault(st, code):
     st[S_FAULT] = 1.0
     st[S_FAULT_CODE] = code
-    st[S_STARTED] = 0.0          # the PID's derivative filter restarts on good data
+    st[S_STARTED] = 0.0          # the derivative and pressure filters restart on good data
     st[S_LAST_U] = 0.0
     return 0.0
 
