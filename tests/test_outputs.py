@@ -361,3 +361,39 @@ def test_a_platform_scenario_is_plotted_in_lift_and_pitch(tmp_path):
     assert pitch_ref[-1] == pytest.approx(np.degrees(0.02))
     assert fig.axes[0].get_ylabel() == "platform lift z [mm]"
     assert fig.axes[2].get_ylabel() == "platform pitch theta [deg]"
+
+
+def test_trajectories_in_parquet_hold_the_csv_columns_in_less_space(tmp_path):
+    """`--format parquet`: the same columns as the CSV, the same values (the CSV keeps 10
+    significant digits, Parquet all of them), in well under the CSV's size on the 25 s
+    `target` run."""
+    import pyarrow.parquet as pq
+    paths = {}
+    for fmt in ("csv", "parquet"):
+        out = tmp_path / fmt
+        assert main(["run", "target", "--format", fmt, "--out", str(out)]) == 0
+        paths[fmt] = out / f"trajectories.{fmt}"
+    table = pq.read_table(paths["parquet"])
+    with open(paths["csv"]) as f:
+        header = f.readline().strip().split(",")
+    values = np.loadtxt(paths["csv"], delimiter=",", skiprows=1)
+    assert table.column_names == header and table.num_rows == len(values) == 25000
+    for j, name in enumerate(header):
+        np.testing.assert_allclose(table[name].to_numpy(), values[:, j], rtol=1e-9,
+                                   atol=1e-300)
+    assert paths["parquet"].stat().st_size < 0.5 * paths["csv"].stat().st_size
+
+
+def test_parquet_without_pyarrow_says_what_to_install(tmp_path, monkeypatch, capsys):
+    import builtins
+    real = builtins.__import__
+
+    def no_pyarrow(name, *args, **kwargs):
+        if name.startswith("pyarrow"):
+            raise ImportError(name)
+        return real(name, *args, **kwargs)
+    monkeypatch.setattr(builtins, "__import__", no_pyarrow)
+    assert main(["run", "step", "--format", "parquet", "--out", str(tmp_path / "o")]) == 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("dtaas")]
+    assert err == ["dtaas: error: --format parquet needs pyarrow: pip install 'dtaas[parquet]'"]
+    assert not (tmp_path / "o").exists()

@@ -39,7 +39,7 @@ def test_every_controller_meets_the_same_plant_and_noise_and_the_nominal_design_
     assert sum(shares) == 1.0
 
 
-def test_robustness_command_writes_runs_summary_and_figure(tmp_path):
+def test_robustness_command_writes_runs_summary_and_figure(tmp_path, capsys):
     out = tmp_path / "rob"
     assert main(["robustness", "step", "--runs", "2", "--workers", "1", "--out",
                  str(out)]) == 0
@@ -48,6 +48,12 @@ def test_robustness_command_writes_runs_summary_and_figure(tmp_path):
     assert "asmc_rear_mean_abs_error_mm" in header
     summary = json.loads((out / "summary.json").read_text())
     assert summary["runs"] == 2 and set(summary["summary"]) == {"pid", "smc", "asmc"}
+    prov = summary["provenance"]
+    assert prov["scenario"]["name"] == "step" and prov["dtaas_version"]
+    assert prov["gains"]["name"] == "paper" and prov["seed"] == 0
+    # not on a terminal: plain progress lines, no carriage returns, the last at the end
+    err = capsys.readouterr().err
+    assert "\r" not in err and err.strip().splitlines()[-1] == "6/6 runs"
     assert (out / "robustness.png").stat().st_size > 10_000
 
 

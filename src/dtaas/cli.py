@@ -18,9 +18,9 @@ import click
 from ._numba_cache import loop_is_compiled
 from .control.gains import load_gains
 from .errors import InputError, SimulationError
-from .experiment import (CONTROLLERS, FAULT_MEANING, Inputs, OutputFolder, comparison_table,
-                         describe_inputs, fault_lines, metrics_document, run_controllers,
-                         write_scenario_files)
+from .experiment import (CONTROLLERS, FAULT_MEANING, Inputs, OutputFolder,
+                         check_trajectory_format, comparison_table, describe_inputs,
+                         fault_lines, metrics_document, run_controllers, write_scenario_files)
 from .params import Params, PlausibilityWarning, load_params
 from .scenario import builtin_names, load_scenario
 
@@ -37,6 +37,9 @@ _plant_and_gains = [
 ]
 _overwrite = click.option("--overwrite", is_flag=True,
                           help="Replace results already in the --out folder.")
+_format = click.option("--format", "fmt", type=click.Choice(("csv", "parquet")), default="csv",
+                       show_default=True,
+                       help="Trajectories file: CSV, or Parquet (needs dtaas[parquet]).")
 
 
 def plant_options(f):
@@ -84,7 +87,8 @@ def _faults_exit_code(lines: list[str]) -> int:
 
 
 def _compare(scenario: str, controllers, out: Path, params_file, gains: str,
-             overwrite: bool) -> int:
+             overwrite: bool, fmt: str) -> int:
+    check_trajectory_format(fmt)
     params = load_params(params_file)
     gain_set = load_gains(gains)
     sc = load_scenario(scenario, params)
@@ -93,7 +97,7 @@ def _compare(scenario: str, controllers, out: Path, params_file, gains: str,
                               progress=_progress)
     doc = metrics_document(sc, results, Inputs(scenario, params_file, gains))
     with folder as stage:
-        written = write_scenario_files(stage, sc, results, doc)
+        written = write_scenario_files(stage, sc, results, doc, fmt)
     window = sc.paper_window()
     figure = f" ({sc.paper_figure})" if sc.paper_figure else ""
     click.echo(f"\n{sc.name}{figure}, {describe_inputs(doc['provenance'])}, metrics over window "
@@ -108,14 +112,16 @@ def _compare(scenario: str, controllers, out: Path, params_file, gains: str,
 @click.argument("scenario")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Output folder [default: results/SCENARIO].")
+@_format
 @common_options
-def compare(scenario: str, out: Path | None, params_file, gains: str, overwrite: bool) -> int:
+def compare(scenario: str, out: Path | None, fmt: str, params_file, gains: str,
+            overwrite: bool) -> int:
     """Run PID, SMC and ASMC on SCENARIO (a built-in name or a scenario file).
 
     Exit code 3 if a controller raised faults (listed under the table; docs/outputs.md).
     """
     return _compare(scenario, CONTROLLERS, out or Path("results") / Path(scenario).stem,
-                    params_file, gains, overwrite)
+                    params_file, gains, overwrite, fmt)
 
 
 @cli.command()
@@ -124,12 +130,13 @@ def compare(scenario: str, out: Path | None, params_file, gains: str, overwrite:
               show_default=True)
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Output folder [default: results/SCENARIO-CONTROLLER].")
+@_format
 @common_options
-def run(scenario: str, controller: str, out: Path | None, params_file, gains: str,
+def run(scenario: str, controller: str, out: Path | None, fmt: str, params_file, gains: str,
         overwrite: bool) -> int:
     """Run one controller on SCENARIO (exit code 3 if it raised faults)."""
     return _compare(scenario, (controller,), out or Path("results") / f"{Path(scenario).stem}-"
-                    f"{controller}", params_file, gains, overwrite)
+                    f"{controller}", params_file, gains, overwrite, fmt)
 
 
 @cli.command()
@@ -154,6 +161,26 @@ def faults(controllers, params_file, gains: str) -> int:
                f"{params_file or 'nominal'}, {_integrator(params)}\n")
     click.echo(outcome_table(outcomes))
     return 0 if all(o.acceptable for o in outcomes) else 1
+
+
+class _RunCounter:
+    """``progress(done, total)`` of a batch: a tqdm bar on a terminal, a line at every tenth
+    of the runs otherwise."""
+
+    def __init__(self, unit: str) -> None:
+        self.unit, self.bar, self.shown = unit, None, -1
+
+    def __call__(self, done: int, total: int) -> None:
+        if sys.stderr.isatty():
+            from tqdm import tqdm
+            if self.bar is None:
+                self.bar = tqdm(total=total, unit=self.unit, file=sys.stderr)
+            self.bar.update(done - self.bar.n)
+            if done == total:
+                self.bar.close()
+        elif 10 * done // total > self.shown:
+            self.shown = 10 * done // total
+            _progress(f"{done}/{total} {self.unit}")
 
 
 def _integrator(params: Params) -> str:
@@ -190,8 +217,7 @@ def robustness(scenario: str, runs: int, seed: int, workers, out: Path | None, p
     folder = OutputFolder(out, overwrite)
     click.echo(f"{runs} plants x {len(CONTROLLERS)} controllers on {sc.name}", err=True)
     study = robustness_study(sc, runs=runs, seed=seed, gains=gain_set, base=base,
-                             workers=workers, progress=lambda d, n: click.echo(
-                                 f"\r{d}/{n} runs", nl=d == n, err=True))
+                             workers=workers, progress=_RunCounter("runs"))
     fmt = lambda v: "-" if v is None else f"{v:.4g}"  # noqa: E731
     rows = [[c, cyl, str(m["limit_cycles"])] + [fmt(m[k]) for k in (
              "median", "p90", "max", "median_all", "p90_all", "max_all")]
@@ -233,15 +259,17 @@ def robustness(scenario: str, runs: int, seed: int, workers, out: Path | None, p
 @cli.command()
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path),
               default=Path("results/report"), show_default=True)
+@_format
 @common_options
-def report(out: Path, params_file, gains: str, overwrite: bool) -> int:
+def report(out: Path, fmt: str, params_file, gains: str, overwrite: bool) -> int:
     """All built-in scenarios in one Markdown report, beside the paper's numbers (exit code 3
     if a controller raised faults)."""
     from .report import write_report
+    check_trajectory_format(fmt)
     params = load_params(params_file)
     path, faults = write_report(out, params=params, gains=load_gains(gains),
                                 inputs=Inputs(params_file=params_file, gains=gains),
-                                overwrite=overwrite, progress=_progress)
+                                overwrite=overwrite, progress=_progress, fmt=fmt)
     click.echo(f"wrote {path}")
     return _faults_exit_code(faults)
 

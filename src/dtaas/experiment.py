@@ -347,18 +347,51 @@ class OutputFolder:
             shutil.rmtree(self._stage, ignore_errors=True)
 
 
+TRAJECTORY_FORMATS = ("csv", "parquet")
+
+
+def check_trajectory_format(fmt: str) -> None:
+    """Fail at once, before any run, if trajectories cannot be written as ``fmt``."""
+    if fmt not in TRAJECTORY_FORMATS:
+        raise InputError(f"--format {fmt!r}: allowed: {', '.join(TRAJECTORY_FORMATS)}")
+    if fmt == "parquet":
+        try:
+            import pyarrow.parquet  # noqa: F401
+        except ImportError:
+            raise InputError("--format parquet needs pyarrow: pip install 'dtaas[parquet]'"
+                             ) from None
+
+
+def write_trajectories(folder: Path, results: dict[str, Result], fmt: str = "csv") -> str:
+    """The trajectories of :func:`trajectories_table` as ``trajectories.csv`` (10 significant
+    digits) or ``trajectories.parquet`` (the same column names, float64 at full precision,
+    byte-stream-split encoded and zstd compressed: about 40 % of the CSV's size); returns the
+    file name."""
+    cols, data = trajectories_table(results)
+    if fmt == "parquet":
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+        name = "trajectories.parquet"
+        pq.write_table(pa.table({c: data[:, j] for j, c in enumerate(cols)}), folder / name,
+                       compression="zstd", compression_level=9, use_dictionary=False,
+                       use_byte_stream_split=True)
+        return name
+    np.savetxt(folder / "trajectories.csv", data, delimiter=",", header=",".join(cols),
+               comments="", fmt="%.10g")
+    return "trajectories.csv"
+
+
 def write_scenario_files(folder: Path, scenario: Scenario, results: dict[str, Result],
-                         doc: dict) -> list[str]:
-    """metrics.json, trajectories.csv and the figures of one scenario into ``folder``."""
+                         doc: dict, fmt: str = "csv") -> list[str]:
+    """metrics.json, the trajectories (``fmt``: csv or parquet) and the figures of one
+    scenario into ``folder``."""
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "metrics.json").write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n",
                                          encoding="utf-8")
-    cols, data = trajectories_table(results)
-    np.savetxt(folder / "trajectories.csv", data, delimiter=",", header=",".join(cols),
-               comments="", fmt="%.10g")
+    trajectories = write_trajectories(folder, results, fmt)
     inputs = describe_inputs(doc["provenance"])
     save(tracking_figure(results, inputs), folder / "tracking.png")
-    written = ["metrics.json", "trajectories.csv", "tracking.png"]
+    written = ["metrics.json", trajectories, "tracking.png"]
     if scenario.frame == "platform":
         save(platform_figure(results, inputs), folder / "platform.png")
         written.append("platform.png")

@@ -58,8 +58,8 @@ def _header(prov: dict) -> list[str]:
 
 
 def write_report(out: Path, *, params: Params, gains: GainSet, inputs: Inputs = Inputs(),
-                 overwrite: bool = False, progress: Callable[[str], None] | None = None
-                 ) -> tuple[Path, list[str]]:
+                 overwrite: bool = False, progress: Callable[[str], None] | None = None,
+                 fmt: str = "csv") -> tuple[Path, list[str]]:
     """Run all built-in scenarios; write ``out/report.md`` and one folder per scenario.
 
     ``inputs`` names the parameter file and gain set behind ``params`` and ``gains``. Returns
@@ -82,7 +82,7 @@ def write_report(out: Path, *, params: Params, gains: GainSet, inputs: Inputs = 
              "test is the ranking ASMC < SMC < PID on the paper's metric.", ""]
     with folder as stage:
         for sc, results, doc in runs:
-            written = write_scenario_files(stage / sc.name, sc, results, doc)
+            written = write_scenario_files(stage / sc.name, sc, results, doc, fmt)
             window = sc.paper_window()
             key = PRIMARY_KEYS[window.primary]
             holds = ("ranking ASMC < SMC < PID " + ", ".join(
