@@ -17,7 +17,7 @@ def _stderr_lines(capsys) -> list[str]:
 def test_tune_writes_a_gain_file_that_says_how_to_regenerate_it(tmp_path, monkeypatch, capsys):
     """A tiny population and budget: a complete gain file whose tuned section differs from
     the paper's, whose header holds the command, and one progress line per generation."""
-    monkeypatch.setattr(T, "POPULATION", 5)
+    monkeypatch.setattr(T.setup, "POPULATION", 5)
     out = tmp_path / "g.toml"
     assert main(["tune", "--controllers", "pid", "--budget", "24", "--seed", "3",
                  "--out", str(out)]) == 0

@@ -69,7 +69,7 @@ def test_margins_of_a_resonance_read_the_gain_margin_at_the_peak():
 def test_surface_slopes_of_the_smc_are_the_two_boundary_layer_slopes():
     """SMC: k2 + k3 + eps/phi inside the layer, k2 + k3 outside, nothing else."""
     vals = {"k1": 1.0, "k2": 2.0, "k3": 3.0, "eps": 10.0, "phi": 2.0}
-    slopes = T.surface_slopes("smc", vals, 0.24)
+    slopes = L.surface_slopes("smc", vals, 0.24)
     assert {round(k, 12) for _, k in slopes} == {10.0, 5.0}
     assert all(k == 10.0 for x, k in slopes if x <= 2.0)
     # the grid ends where the demanded speed reaches full opening: 5 s + 10 = 240 mm/s
@@ -80,7 +80,7 @@ def test_surface_slopes_of_the_asmc_grow_with_the_power_rate_term():
     """ASMC: slope k3 at s = 0, then the power-rate term (1 + beta) k2 |s|^beta grows."""
     vals = {"k1": 1.0, "k2": 4.0, "k3": 3.0, "eps": 0.0, "phi": 1.0, "alpha": 0.6,
             "beta": 0.6}
-    slopes = dict(T.surface_slopes("asmc", vals, 0.24))
+    slopes = dict(L.surface_slopes("asmc", vals, 0.24))
     assert slopes[0.0] == 3.0
     assert slopes[1.0] == pytest.approx(3.0 + 1.6 * 4.0)
     xs = sorted(slopes)
@@ -248,7 +248,7 @@ def test_write_gain_file_rejects_an_invalid_table(tmp_path, tuned):
 
 def test_tune_runs_its_budget_and_is_deterministic(monkeypatch):
     """A tiny population and budget: same seed, same gains, within the bounds."""
-    monkeypatch.setattr(T, "POPULATION", 5)
+    monkeypatch.setattr(T.setup, "POPULATION", 5)
     lines = []
     a = T.tune("smc", budget=10, seed=3, progress=lines.append)
     b = T.tune("smc", budget=10, seed=3)

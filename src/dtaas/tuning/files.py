@@ -1,0 +1,150 @@
+"""Gain files: verification of a tuned set and the file that says how it was made."""
+
+from __future__ import annotations
+
+import datetime
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+
+from ..control.gains import SCHEMA, GainSet, load_gains
+from ..errors import InputError
+from ..params import Params
+from .setup import (CHATTER_MAX_V, CONTROLLERS, DEFAULT_SEED, DETUNED_MAX_ALLOW_M,
+                    DETUNED_MAX_RATIO, FIXED_NOTES, GM_MIN_DB, PM_MIN_DEG, POPULATION)
+from .scenarios import TUNING_SCENARIOS
+from .objective import Evaluation, PointMargins, design_margins, evaluate, file_keys
+
+
+# ------------------------------------------------------------------------------ gain file
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int) or (isinstance(v, float) and v.is_integer() and abs(v) < 1e6):
+        return f"{float(v):.1f}" if isinstance(v, float) else str(v)
+    return f"{v:.6g}"
+
+
+def gain_file_text(values: dict[str, dict[str, Any]], header: list[str],
+                   tuned: dict[str, set[str]] | None = None,
+                   description: str = "", method: str = "") -> str:
+    """A complete gain file: every section and key of the schema, unit comments."""
+    tuned = tuned or {}
+    lines = [f"# {h}" if h else "#" for h in header]
+    # a JSON string is a valid TOML basic string, whatever quotes the text holds
+    lines += [f"description = {json.dumps(description)}", f"method = {json.dumps(method)}", ""]
+    for section, schema in SCHEMA.items():
+        lines.append(f"[{section}]")
+        for key, spec in schema.items():
+            tag = "tuned" if key in tuned.get(section, set()) else "fixed"
+            text = f"{key} = {_fmt(values[section][key])}"
+            lines.append(f"{text:<27} # {spec.unit} ({tag})")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def write_gain_file(path: str | Path, values: dict[str, dict[str, Any]], header: list[str],
+                    *, tuned: dict[str, set[str]] | None = None, description: str = "",
+                    method: str = "", overwrite: bool = False) -> Path:
+    """Write a gain file; refuses to replace an existing file unless ``overwrite``.
+
+    The text is validated (read back as a gain set) before anything is written, and written
+    to a temporary file beside ``path`` that replaces it in one step: an interrupted write
+    leaves the earlier file (or none), never half a file.
+    """
+    import os
+    import tempfile
+    import tomllib
+    from ..control.gains import _validate
+    path = Path(path)
+    if path.exists() and not overwrite:
+        raise InputError(f"gain file {path}: exists; pass overwrite=True (CLI: --overwrite) "
+                         f"to replace it")
+    text = gain_file_text(values, header, tuned, description, method)
+    _validate(tomllib.loads(text), f"gain file {path}")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
+
+
+def write_tuned_set(path: str | Path, values: dict[str, dict[str, Any]], *, budget: int,
+                    seed: int, command: str, params: Params | None = None,
+                    design: Params | None = None, overwrite: bool = False) -> Path:
+    """Verify a tuned gain table and write it as a gain file whose header states the method,
+    the constraints met and ``command``, the command that regenerates it."""
+    ver = verify(GainSet("tuned", values), seed=seed, params=params, design=design)
+    return write_gain_file(path, values, header_lines(budget, seed, ver, command),
+                           tuned={c: file_keys(c) for c in CONTROLLERS},
+                           description="tuned gains: one method, same effort and constraints "
+                                       "for every controller (docs/tuning.md)",
+                           method=f"differential evolution, {budget} evaluations per "
+                                  f"controller, seed {seed}, constraints PM>=45 deg, GM>=6 dB "
+                                  f"on the linearised truth model, chattering<=0.05 V/sample, "
+                                  f"no limit cycle, detuned-plant check",
+                           overwrite=overwrite)
+
+
+# ------------------------------------------------------------------------ verification
+
+@dataclass
+class Verification:
+    controller: str
+    evaluation: Evaluation
+    per_point: list[PointMargins]
+
+
+def verify(gains: GainSet | str = "tuned", controllers: tuple[str, ...] = CONTROLLERS,
+           seed: int = DEFAULT_SEED, params: Params | None = None,
+           design: Params | None = None) -> dict[str, Verification]:
+    """Margins, chattering and detuned-plant check of a gain set's controllers (plant
+    ``params``, design model ``design``: as :func:`evaluate`)."""
+    gains = load_gains(gains) if isinstance(gains, str) else gains
+    out = {}
+    for c in controllers:
+        ev = evaluate(c, None, params=params, design=design, seed=seed, base=gains, full=True)
+        _, each = design_margins(c, gains.values[c], params, design)
+        out[c] = Verification(c, ev, each)
+    return out
+
+
+
+def header_lines(budget: int, seed: int, verification: dict[str, Verification],
+                 command: str) -> list[str]:
+    lines = [
+        "Tuned gains: every controller tuned by the same method, effort and constraints",
+        "(docs/tuning.md; dtaas.tuning).",
+        f"Method: differential evolution (best1bin, population {POPULATION}, seed {seed}), "
+        f"{POPULATION * (budget // POPULATION)} cost",
+        "evaluations per controller; cost = mean ln(MAE / 1 mm) over the tuning scenarios "
+        f"{', '.join(TUNING_SCENARIOS)}",
+        "(none of them a built-in scenario) and both cylinders; constraints as penalties.",
+        f"Regenerate: {command}",
+        f"Date: {datetime.date.today().isoformat()}",
+        f"Constraints met: stable, PM >= {PM_MIN_DEG:g} deg and GM >= {GM_MIN_DB:g} dB on the "
+        "linearised truth model (dtaas.linear:",
+        "both cylinders extending and retracting, at a hold and moving; SMC, ASMC: every slope "
+        "of the reaching terms",
+        "over |s| from 0 to valve saturation; ASMC: at the peak gain of the dead-zone "
+        "composite too),",
+        f"chattering <= {CHATTER_MAX_V:g} V/sample on every tuning scenario, detuned-plant "
+        "check (bulk modulus 0.7 GPa, supply 12 MPa,",
+        "dead zone +30 %, friction x2, mass x1.5): no fault, settles within 2 mm, "
+        f"max error <= {DETUNED_MAX_RATIO:g} x nominal + {DETUNED_MAX_ALLOW_M * 1e3:g} mm.",
+    ]
+    for c, v in verification.items():
+        m = v.evaluation.margins
+        lines.append(f"  {c}: PM {m.phase_margin_deg:.1f} deg, GM {m.gain_margin_db:.1f} dB, "
+                     f"crossover {m.crossover_rad_s:.1f} rad/s, max chattering "
+                     f"{max(max(p) for p in v.evaluation.chattering_v.values()):.4f} V, "
+                     f"constraints {'met' if v.evaluation.feasible else 'VIOLATED'}")
+    lines.append("Fixed (not tuned): " + "; ".join(f"{c}: {n}" for c, n in FIXED_NOTES.items()))
+    return lines

@@ -1,0 +1,150 @@
+"""The search: differential evolution over each controller's free gains, the same
+budget, population and seed for every controller."""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from typing import Any, Callable
+
+import numpy as np
+
+from ..control.gains import load_gains
+from ..errors import InputError
+from ..params import Params
+from . import setup
+from .setup import CONTROLLERS, DEFAULT_BUDGET, DEFAULT_SEED, SEARCH_SPACE, VARIANTS
+from .objective import paper_set, evaluate, free_values, gain_values
+
+
+# -------------------------------------------------------------------------------- search
+
+def _space(variant: str) -> list[tuple[str, float, float, bool]]:
+    controller, _, dropped = VARIANTS[variant]
+    return [p for p in SEARCH_SPACE[controller] if p[0] not in dropped]
+
+
+def _encode(variant: str, x: dict[str, float]) -> np.ndarray:
+    out = []
+    for key, lo, hi, log in _space(variant):
+        v = min(max(float(x[key]), lo), hi)
+        out.append(math.log10(v) if log else v)
+    return np.array(out)
+
+
+def _decode(variant: str, z: np.ndarray) -> dict[str, float]:
+    return {key: float(10.0 ** v if log else v)
+            for (key, lo, hi, log), v in zip(_space(variant), z)}
+
+
+def _bounds(variant: str) -> list[tuple[float, float]]:
+    return [(math.log10(lo), math.log10(hi)) if log else (lo, hi)
+            for _, lo, hi, log in _space(variant)]
+
+
+class _Objective:
+    """Picklable cost function of the encoded free gains (for the worker processes)."""
+
+    def __init__(self, variant: str, seed: int, params: Params | None,
+                 design: Params | None) -> None:
+        self.variant, self.seed, self.params, self.design = variant, seed, params, design
+
+    def __call__(self, z: np.ndarray) -> float:
+        controller, overrides, _ = VARIANTS[self.variant]
+        return evaluate(controller, _decode(self.variant, z), params=self.params,
+                        design=self.design, seed=self.seed, overrides=overrides).cost
+
+
+def initial_population(variant: str, seed: int, size: int | None = None) -> np.ndarray:
+    """Latin hypercube of ``size`` points (default :data:`POPULATION`), its first row
+    replaced by the paper's point (clipped to the bounds)."""
+    from scipy.stats import qmc
+    size = setup.POPULATION if size is None else size
+    b = np.array(_bounds(variant))
+    lhs = qmc.LatinHypercube(d=len(b), seed=seed).random(size)
+    pop = b[:, 0] + lhs * (b[:, 1] - b[:, 0])
+    paper = load_gains("paper").values[VARIANTS[variant][0]]
+    pop[0] = _encode(variant, free_values(VARIANTS[variant][0], paper))
+    return pop
+
+
+def round_gains(x: dict[str, float], digits: int = 3) -> dict[str, float]:
+    """Round to ``digits`` significant digits (what ships is what is verified)."""
+    return {k: (0.0 if v == 0.0 else float(f"{v:.{digits}g}")) for k, v in x.items()}
+
+
+def tune(controller: str, budget: int = DEFAULT_BUDGET, seed: int = DEFAULT_SEED,
+         progress: Callable[[str], None] | None = None, workers: int = 1, *,
+         params: Params | None = None, design: Params | None = None,
+         on_generation: Callable[[str, int, int, float], None] | None = None
+         ) -> dict[str, float]:
+    """Tune one controller; returns its free gains (file units, rounded to 3 digits).
+
+    ``controller`` is ``pid``, ``smc``, ``asmc`` or an ablation variant of :data:`VARIANTS`
+    (tuned by the same method; its switches are not part of the returned gains).
+
+    Differential evolution, ``best1bin``, mutation (0.5, 1), recombination 0.7, population
+    :data:`POPULATION`, ``budget // POPULATION - 1`` generations after the initial population
+    (so exactly ``POPULATION * (budget // POPULATION)`` cost evaluations), no polish.
+    ``progress`` receives one line per generation, ``on_generation(controller, generation,
+    generations, best cost)`` the same as numbers (a progress bar). ``params``: the plant
+    tuned for (default: nominal); ``design``: what the controllers believe (default: the
+    plant).
+    """
+    from scipy.optimize import differential_evolution
+    if controller not in VARIANTS:
+        raise InputError(f"unknown controller {controller!r}; allowed: {', '.join(VARIANTS)}")
+    population = setup.POPULATION
+    generations = max(budget // population - 1, 0)
+    t0 = time.monotonic()
+    gen = [0]
+
+    def callback(intermediate_result):
+        gen[0] += 1
+        if on_generation is not None:
+            on_generation(controller, gen[0], generations, float(intermediate_result.fun))
+        if progress is not None:
+            best = _decode(controller, intermediate_result.x)
+            progress(f"{controller} generation {gen[0]}/{generations}: cost "
+                     f"{intermediate_result.fun:.4f}, "
+                     + ", ".join(f"{k} {v:.4g}" for k, v in best.items())
+                     + f" ({time.monotonic() - t0:.0f} s)")
+
+    res = differential_evolution(
+        _Objective(controller, seed, params, design), _bounds(controller), strategy="best1bin",
+        maxiter=generations, popsize=population,
+        init=initial_population(controller, seed, population),
+        mutation=(0.5, 1.0), recombination=0.7, seed=seed, polish=False, tol=0.0, atol=0.0,
+        updating="deferred", workers=workers if workers > 1 else 1, callback=callback)
+    # what ships is rounded: take the best final member whose rounded gains still meet every
+    # constraint (verification runs, not counted in the budget)
+    kind, overrides, _ = VARIANTS[controller]
+    order = np.argsort(res.population_energies)
+    best = round_gains(_decode(controller, res.x))
+    for j in order:
+        cand = round_gains(_decode(controller, res.population[j]))
+        ev = evaluate(kind, cand, params=params, design=design, seed=seed, overrides=overrides)
+        if ev.feasible:
+            best = cand
+            break
+    else:
+        if progress is not None:
+            progress(f"{controller}: no rounded member meets every constraint")
+    if progress is not None:
+        progress(f"{controller}: {res.nfev} evaluations, best cost {res.fun:.4f}, chosen "
+                 + ", ".join(f"{k} {v:.4g}" for k, v in best.items())
+                 + f" ({time.monotonic() - t0:.0f} s)")
+    return best
+
+
+
+def tune_all(budget: int = DEFAULT_BUDGET, seed: int = DEFAULT_SEED,
+             progress: Callable[[str], None] | None = None, workers: int = 1,
+             controllers: tuple[str, ...] = CONTROLLERS, **kwargs) -> dict[str, dict[str, Any]]:
+    """Tune every controller; returns the complete gain table (paper set + tuned gains).
+    ``kwargs`` (``params``, ``design``, ``on_generation``) go to :func:`tune`."""
+    values = copy.deepcopy(paper_set().values)
+    for c in controllers:
+        values[c] = gain_values(c, tune(c, budget, seed, progress, workers, **kwargs))[c]
+    return values

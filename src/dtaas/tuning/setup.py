@@ -1,0 +1,77 @@
+"""What the tuning holds fixed: the constraint limits, the detuned plant, the budget,
+the search space, the ablation variants (docs/tuning.md secs. 1-3)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+
+
+
+CONTROLLERS = ("pid", "smc", "asmc")
+
+# --- constraints --------------------------------------------------------------------------
+PM_MIN_DEG = 45.0          # phase margin of the loops on the linearised truth model
+GM_MIN_DB = 6.0            # gain margin (both ways: the gain may double or halve)
+CHATTER_MAX_V = 0.05       # mean |u[k] - u[k-1]| per sample, each tuning scenario, noise on
+SETTLE_BAND_M = 2.0e-3     # detuned plant: max |e| over the last second of every hold
+DETUNED_MAX_RATIO = 2.0    # detuned plant: max |e| <= ratio * nominal max |e| + allowance
+DETUNED_MAX_ALLOW_M = 2.0e-3
+DETUNED_FACTORS: dict[str, dict[str, float]] = {     # the tuned-for plant's value times
+    "fluid": {"bulk_modulus": 0.7},                     # 1.0e9 -> 0.7e9 Pa nominal
+    "supply": {"supply_pressure": 0.75},                # 16 -> 12 MPa nominal
+    "valve": {"deadzone_lower": 1.3, "deadzone_upper": 1.3},   # dead zone +30 %
+    "friction": {"coulomb": 2.0, "viscous": 2.0},       # friction x2
+    "platform": {"mass": 1.5, "pitch_inertia": 1.5},    # mass x1.5
+    "cylinder": {"piston_mass": 1.5},
+}
+PENALTY_WEIGHT = 10.0      # cost per unit of relative constraint violation
+SURFACE_POINTS = 4         # |s| grid of a sliding law's margins (plus 0 and the layer's edge)
+INFEASIBLE_BASE = 20.0     # cost floor of a candidate not simulated (margins violated);
+                           # above any feasible cost (ln(MAE/1 mm) = 20 is 500 km)
+
+# --- budget -------------------------------------------------------------------------------
+POPULATION = 24
+DEFAULT_BUDGET = 1440      # cost evaluations per controller (population x generations)
+DEFAULT_SEED = 1
+
+# --- search space: (key, low, high, log) in the gain file's units ---------------------------
+SEARCH_SPACE: dict[str, tuple[tuple[str, float, float, bool], ...]] = {
+    "pid": (("kp", 0.02, 20.0, True),                  # V/mm
+            ("ki", 0.005, 50.0, True),                 # V/(mm s)
+            ("kd", 1.0e-5, 0.1, True),                 # V s/mm
+            ("velocity_feedforward", 0.0, 0.2, False)),  # V s/mm (1/g is about 0.037)
+    "smc": (("k1", 0.05, 50.0, True),                  # 1/s
+            ("k2+k3", 0.5, 300.0, True),               # 1/s, shipped as k2 = k3 = half
+            ("eps", 0.01, 100.0, True),                # mm/s
+            ("phi", 0.05, 10.0, True)),                # mm
+    "asmc": (("k1", 0.05, 50.0, True),                 # 1/s
+             ("k3", 0.5, 300.0, True),                 # 1/s
+             ("k2", 0.01, 100.0, True),                # 1/(mm^beta s)
+             ("eps", 0.01, 100.0, True),               # mm^(1-alpha)/s
+             ("gamma", 0.1, 1.0e4, True),              # 1/s^2
+             ("dead_zone_width", 0.1, 1.5, True)),     # V (sets the composite's gain peak)
+}
+# Gains held fixed (the rest of each section keeps the paper set's value and completion).
+# SMC: k2 and k3 enter the law only as (k2 + k3) s: their sum is tuned, k2 = k3 = sum / 2.
+FIXED: dict[str, dict[str, Any]] = {"pid": {}, "smc": {}, "asmc": {}}
+TIED = {"k2+k3": ("k2", "k3")}
+# Ablation variants, tuned by the same method: name -> (controller, overrides, keys not tuned)
+VARIANTS: dict[str, tuple[str, dict[str, Any], tuple[str, ...]]] = {
+    "pid": ("pid", {}, ()),
+    "smc": ("smc", {}, ()),
+    "asmc": ("asmc", {}, ()),
+    "pid-no-ff": ("pid", {"velocity_feedforward": 0.0}, ("velocity_feedforward",)),
+    "asmc-no-dz": ("asmc", {"dead_zone_compensation": False}, ("dead_zone_width",)),
+    "asmc-no-observer": ("asmc", {"observer": False}, ("gamma",)),
+    "asmc-no-dz-no-observer": ("asmc", {"dead_zone_compensation": False, "observer": False},
+                               ("gamma", "dead_zone_width")),
+}
+FIXED_NOTES: dict[str, str] = {
+    "pid": "derivative_filter = 0.01 s (paper completion)",
+    "smc": "k2 = k3 (only k2 + k3 enters the law; their sum is tuned), pressure_filter = "
+           "0.2 s",
+    "asmc": "phi = 1 mm, alpha = beta = 0.6, pressure_filter = 0.2 s, sigma and the RBF "
+            "structure as in the paper set",
+}
