@@ -32,6 +32,7 @@ from typing import Any, Callable, Iterable, NamedTuple, Sequence
 import numpy as np
 
 from .control.gains import BUILTIN, GainSet, load_gains
+from .errors import InputError
 from .limit_cycle import result_limit_cycle
 from .metrics import result_metrics
 from .params import Params, params_from_dict
@@ -250,11 +251,29 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
+def dask_client(scheduler: str):
+    """A ``dask.distributed`` client of the scheduler at ``scheduler`` (``tcp://host:port``);
+    a one-line error if dask is not installed or the scheduler does not answer."""
+    try:
+        from distributed import Client
+    except ImportError:
+        raise InputError("--scheduler needs dask.distributed: pip install 'dtaas[dask]'"
+                         ) from None
+    try:
+        return Client(scheduler, timeout="10s")
+    except (OSError, TimeoutError, ValueError) as err:
+        raise InputError(f"--scheduler {scheduler}: no dask scheduler answers there "
+                         f"({type(err).__name__})") from None
+
+
 def run_batch(jobs: Iterable[Job | Sequence[Any]], workers: int | None = None, *,
               progress: Callable[[int, int], None] | bool | None = None,
               arrays: bool = False, chunksize: int | None = None,
-              start_method: str | None = None) -> list[dict[str, Any]]:
-    """Run ``jobs`` on ``workers`` processes (None: every available core); results in order.
+              start_method: str | None = None,
+              scheduler: str | None = None) -> list[dict[str, Any]]:
+    """Run ``jobs`` on ``workers`` processes (None: every available core), or on the
+    ``dask.distributed`` cluster whose scheduler is at ``scheduler`` (its workers must have
+    dtaas installed; ``workers`` then only sets the chunk size); results in order.
 
     Each result is the dict of :func:`run_job` plus ``"index"``, the job's position; with
     ``arrays`` it also holds the run's arrays (:data:`ARRAY_FIELDS`, SI units, (N, 2)).
@@ -278,7 +297,13 @@ def run_batch(jobs: Iterable[Job | Sequence[Any]], workers: int | None = None, *
     chunks = [list(enumerate(jobs))[i:i + chunksize] for i in range(0, n, chunksize)]
     results: list[dict[str, Any] | None] = [None] * n
     done = 0
-    if workers == 1:
+    client = dask_client(scheduler) if scheduler else None
+    if client is not None:
+        from distributed import as_completed
+        pool = None
+        stream = (f.result() for f in as_completed(
+            client.map(_run_chunk, chunks, [arrays] * len(chunks), pure=False)))
+    elif workers == 1:
         stream = (_run_chunk(c, arrays) for c in chunks)
         pool = None
     else:
@@ -297,6 +322,8 @@ def run_batch(jobs: Iterable[Job | Sequence[Any]], workers: int | None = None, *
     finally:
         if pool is not None:
             pool.shutdown(cancel_futures=True)
+        if client is not None:
+            client.close()
     return results  # type: ignore[return-value]
 
 

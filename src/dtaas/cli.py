@@ -37,6 +37,10 @@ _plant_and_gains = [
 ]
 _overwrite = click.option("--overwrite", is_flag=True,
                           help="Replace results already in the --out folder.")
+_scheduler = click.option("--scheduler", envvar="DTAAS_SCHEDULER", default=None,
+                          help="Address of a dask.distributed scheduler (tcp://host:port) to "
+                               "run on [env DTAAS_SCHEDULER; default: the local cores]; the "
+                               "results are the same.")
 _format = click.option("--format", "fmt", type=click.Choice(("csv", "parquet")), default="csv",
                        show_default=True,
                        help="Trajectories file: CSV, or Parquet (needs dtaas[parquet]).")
@@ -199,9 +203,10 @@ def _integrator(params: Params) -> str:
               help="Worker processes [default: every core].")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Output folder [default: results/robustness-SCENARIO].")
+@_scheduler
 @common_options
-def robustness(scenario: str, runs: int, seed: int, workers, out: Path | None, params_file,
-               gains: str, overwrite: bool) -> None:
+def robustness(scenario: str, runs: int, seed: int, workers, out: Path | None, scheduler,
+               params_file, gains: str, overwrite: bool) -> None:
     """Monte Carlo study: PID, SMC and ASMC on the same plants drawn around the --params plant
     (ranges relative to it, dtaas.batch.PERTURBATIONS)."""
     import json
@@ -217,7 +222,8 @@ def robustness(scenario: str, runs: int, seed: int, workers, out: Path | None, p
     folder = OutputFolder(out, overwrite)
     click.echo(f"{runs} plants x {len(CONTROLLERS)} controllers on {sc.name}", err=True)
     study = robustness_study(sc, runs=runs, seed=seed, gains=gain_set, base=base,
-                             workers=workers, progress=_RunCounter("runs"))
+                             workers=workers, scheduler=scheduler,
+                             progress=_RunCounter("runs"))
     fmt = lambda v: "-" if v is None else f"{v:.4g}"  # noqa: E731
     rows = [[c, cyl, str(m["limit_cycles"])] + [fmt(m[k]) for k in (
              "median", "p90", "max", "median_all", "p90_all", "max_all")]
@@ -330,9 +336,10 @@ class _TuningProgress:
               help="TOML file of what the controllers believe [default: the --params plant].")
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True,
               help="Gain file to write.")
+@_scheduler
 @_plant_and_gains[0]
 @click.option("--overwrite", is_flag=True, help="Replace the --out file if it exists.")
-def tune(controllers: str, budget: int, seed: int, workers, design_file, out: Path,
+def tune(controllers: str, budget: int, seed: int, workers, design_file, out: Path, scheduler,
          params_file, overwrite: bool) -> int:
     """Tune the controllers by one method, budget and constraints (docs/tuning.md) and write
     a gain file; the controllers not tuned keep the paper gains. Ctrl-C stops it and writes
@@ -358,7 +365,7 @@ def tune(controllers: str, budget: int, seed: int, workers, design_file, out: Pa
     try:
         values = tune_all(budget, seed, progress.line, workers or os.cpu_count() or 1,
                           tuple(names), params=plant, design=design,
-                          on_generation=progress.generation)
+                          on_generation=progress.generation, scheduler=scheduler)
         write_tuned_set(out, values, budget=budget, seed=seed, command=command, params=plant,
                         design=design, overwrite=overwrite)
     except KeyboardInterrupt:

@@ -40,6 +40,7 @@ def draw_plants(base: Params, runs: int, seed: int) -> list[Params]:
 
 def robustness_study(scenario: Scenario, controllers=CONTROLLERS, *, runs: int, seed: int,
                      gains: GainSet, base: Params, workers: int | None = None,
+                     scheduler: str | None = None,
                      progress: Callable[[int, int], None] | None = None) -> dict:
     """Run the study; returns ``{"metric", "plants", "ranges", "values", "oscillation",
     "limit_cycles", "summary", ...}``.
@@ -53,7 +54,7 @@ def robustness_study(scenario: Scenario, controllers=CONTROLLERS, *, runs: int, 
     plants = draw_plants(base, runs, seed)
     jobs = [Job(scenario, c, plants[i], gains, seed + i, base)
             for i in range(runs) for c in controllers]
-    out = run_batch(jobs, workers, progress=progress)
+    out = run_batch(jobs, workers, progress=progress, scheduler=scheduler)
     key = PRIMARY_KEYS[scenario.paper_window().primary]
     values, oscillation, cycles = ({c: {cyl: [] for cyl in CYLINDERS} for c in controllers}
                                    for _ in range(3))

@@ -10,6 +10,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ..batch import dask_client
 from ..control.gains import load_gains
 from ..errors import InputError
 from ..params import Params
@@ -56,6 +57,17 @@ class _Objective:
                         design=self.design, seed=self.seed, overrides=overrides).cost
 
 
+class _ClusterMap:
+    """``map(func, items)`` on a ``dask.distributed`` cluster, results in order: the
+    ``workers`` of :func:`scipy.optimize.differential_evolution`."""
+
+    def __init__(self, client) -> None:
+        self.client = client
+
+    def __call__(self, func, items) -> list:
+        return self.client.gather(self.client.map(func, list(items), pure=False))
+
+
 def initial_population(variant: str, seed: int, size: int | None = None) -> np.ndarray:
     """Latin hypercube of ``size`` points (default :data:`POPULATION`), its first row
     replaced by the paper's point (clipped to the bounds)."""
@@ -77,8 +89,8 @@ def round_gains(x: dict[str, float], digits: int = 3) -> dict[str, float]:
 def tune(controller: str, budget: int = DEFAULT_BUDGET, seed: int = DEFAULT_SEED,
          progress: Callable[[str], None] | None = None, workers: int = 1, *,
          params: Params | None = None, design: Params | None = None,
-         on_generation: Callable[[str, int, int, float], None] | None = None
-         ) -> dict[str, float]:
+         on_generation: Callable[[str, int, int, float], None] | None = None,
+         scheduler: str | None = None) -> dict[str, float]:
     """Tune one controller; returns its free gains (file units, rounded to 3 digits).
 
     ``controller`` is ``pid``, ``smc``, ``asmc`` or an ablation variant of :data:`VARIANTS`
@@ -90,7 +102,8 @@ def tune(controller: str, budget: int = DEFAULT_BUDGET, seed: int = DEFAULT_SEED
     ``progress`` receives one line per generation, ``on_generation(controller, generation,
     generations, best cost)`` the same as numbers (a progress bar). ``params``: the plant
     tuned for (default: nominal); ``design``: what the controllers believe (default: the
-    plant).
+    plant). ``scheduler``: the address of a ``dask.distributed`` scheduler whose workers
+    evaluate each generation instead of ``workers`` local processes (the same result).
     """
     from scipy.optimize import differential_evolution
     if controller not in VARIANTS:
@@ -111,12 +124,18 @@ def tune(controller: str, budget: int = DEFAULT_BUDGET, seed: int = DEFAULT_SEED
                      + ", ".join(f"{k} {v:.4g}" for k, v in best.items())
                      + f" ({time.monotonic() - t0:.0f} s)")
 
-    res = differential_evolution(
-        _Objective(controller, seed, params, design), _bounds(controller), strategy="best1bin",
-        maxiter=generations, popsize=population,
-        init=initial_population(controller, seed, population),
-        mutation=(0.5, 1.0), recombination=0.7, seed=seed, polish=False, tol=0.0, atol=0.0,
-        updating="deferred", workers=workers if workers > 1 else 1, callback=callback)
+    client = dask_client(scheduler) if scheduler else None
+    try:
+        res = differential_evolution(
+            _Objective(controller, seed, params, design), _bounds(controller),
+            strategy="best1bin", maxiter=generations, popsize=population,
+            init=initial_population(controller, seed, population), mutation=(0.5, 1.0),
+            recombination=0.7, seed=seed, polish=False, tol=0.0, atol=0.0,
+            updating="deferred", callback=callback,
+            workers=_ClusterMap(client) if client else max(workers, 1))
+    finally:
+        if client is not None:
+            client.close()
     # what ships is rounded: take the best final member whose rounded gains still meet every
     # constraint (verification runs, not counted in the budget)
     kind, overrides, _ = VARIANTS[controller]
