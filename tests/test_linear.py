@@ -118,3 +118,17 @@ def test_tuned_gains_meet_the_margins_on_the_truth_model():
         hold = (r.t > 6.0) & np.all(r.v_ref == 0.0, axis=1)
         rms = np.sqrt(np.mean(r.v[hold] ** 2, axis=0))
         assert np.all(rms < 1e-3), (controller, rms)        # m/s
+
+
+def test_the_compiled_inverse_grid_is_the_controllers_inverse():
+    """The composite's gain range evaluates the dead-zone inverse over a grid in a compiled
+    loop: the same numbers, bit for bit, as the controllers' own function."""
+    from dtaas.control.common import dead_zone_inverse
+    v = Params().valve
+    xv = np.linspace(-0.2, 0.2, 4001)
+    for width in (0.0, 0.1, 0.35, 0.6357, 1.5):
+        grid = L._inverse_on_grid(xv, v.deadzone_lower, v.deadzone_upper, v.slope_lower,
+                                  v.slope_upper, width)
+        one = [dead_zone_inverse(x, v.deadzone_lower, v.deadzone_upper, v.slope_lower,
+                                 v.slope_upper, width) for x in xv]
+        assert np.array_equal(grid, one)

@@ -38,6 +38,7 @@ from typing import Any
 
 import control
 import numpy as np
+from numba import njit
 from scipy.optimize import brentq
 
 from .control.common import dead_zone_inverse
@@ -246,6 +247,16 @@ def surface_slopes(controller: str, values: dict[str, Any], full_speed: float,
 
 
 
+@njit(cache=True, error_model="numpy")
+def _inverse_on_grid(xv, u_vr, u_vs, k_vr, k_vs, width):
+    """:func:`~dtaas.control.common.dead_zone_inverse` [V] at every demanded opening of
+    ``xv`` (compiled: the tuning evaluates it for every candidate)."""
+    u = np.empty_like(xv)
+    for i in range(xv.shape[0]):
+        u[i] = dead_zone_inverse(xv[i], u_vr, u_vs, k_vr, k_vs, width)
+    return u
+
+
 def dead_zone_composite_gain_range(values: dict[str, Any], params: Params,
                                    design: Params | None = None) -> tuple[float, float]:
     """Smallest and largest local gain ``d xv_ref / d xv_d`` of the ASMC's dead-zone inverse
@@ -259,8 +270,8 @@ def dead_zone_composite_gain_range(values: dict[str, Any], params: Params,
         return 1.0, 1.0
     v, b = params.valve, (design or params).valve
     xv = np.linspace(-0.2, 0.2, 40001)
-    u = np.array([dead_zone_inverse(x, b.deadzone_lower, b.deadzone_upper, b.slope_lower,
-                                    b.slope_upper, values["dead_zone_width"]) for x in xv])
+    u = _inverse_on_grid(xv, b.deadzone_lower, b.deadzone_upper, b.slope_lower, b.slope_upper,
+                         float(values["dead_zone_width"]))
     out = np.where(u > v.deadzone_upper, v.slope_upper * (u - v.deadzone_upper),
                    np.where(u < v.deadzone_lower, v.slope_lower * (u - v.deadzone_lower), 0.0))
     gain = np.gradient(out, xv)
