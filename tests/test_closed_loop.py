@@ -66,10 +66,10 @@ def test_step_large_saturates_the_valve(documents):
 
 
 def test_asmc_observer_follows_the_injected_spool_shift(documents):
-    from dtaas.metrics import matched_disturbance_speed
+    from dtaas.metrics import disturbance_speed_equivalents
     _, results, _ = documents["step-disturbance"]
     r = results["asmc"]
-    injected = matched_disturbance_speed(r)
+    injected = disturbance_speed_equivalents(r)["spool_offset"]   # its only speed channel
     late = (r.t >= 9.0) & (r.t < 10.0)             # last second of the null shift
     for i in range(2):
         err = np.mean(np.abs(r.disturbance_estimate[late, i] - injected[late, i]))

@@ -20,7 +20,8 @@ from .control.gains import load_gains
 from .errors import InputError, SimulationError
 from .experiment import (CONTROLLERS, FAULT_MEANING, Inputs, OutputFolder,
                          check_trajectory_format, comparison_table, describe_inputs,
-                         fault_lines, metrics_document, run_controllers, write_scenario_files)
+                         fault_lines, integrator_text, metrics_document, run_controllers,
+                         write_scenario_files)
 from .params import Params, PlausibilityWarning, load_params
 from .scenario import builtin_names, load_scenario
 
@@ -189,8 +190,7 @@ class _RunCounter:
 
 def _integrator(params: Params) -> str:
     sim = params.simulation
-    return (f"dopri5 at rtol {sim.rtol:g}" if sim.integrator == "dopri5"
-            else f"rk4 with {sim.substeps} substeps")
+    return integrator_text(sim.integrator, sim.rtol, sim.substeps)
 
 
 @cli.command()

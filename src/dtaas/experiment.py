@@ -141,6 +141,13 @@ def study_provenance(params: Params, inputs: Inputs, *, scenario: str | None, ga
     }
 
 
+def integrator_text(integrator: str, rtol: float, substeps: int) -> str:
+    """How the plant was integrated, for headers: the adaptive pair's tolerance or the fixed
+    RK4 substeps."""
+    return (f"{integrator} (rtol {rtol:g})" if integrator == "dopri5"
+            else f"{integrator} ({substeps} substeps per sample)")
+
+
 def describe_inputs(prov: dict) -> str:
     """The gain set and the parameter file (or that parameters were changed) of a provenance
     block, for headers and titles."""

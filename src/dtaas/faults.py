@@ -22,7 +22,7 @@ import numpy as np
 from .control.layout import FAULT_NAMES
 from .experiment import text_table
 from .limit_cycle import result_limit_cycle
-from .metrics import PRIMARY_KEYS, window_metrics
+from .metrics import PRIMARY_KEYS, faults_raised, window_metrics
 from .plant.layout import CYLINDERS
 from .simulate import Result
 
@@ -60,7 +60,7 @@ def judge(result: Result) -> FaultOutcome:
     stroke_ok = finite and bool(result.x.min() >= 0.0 and result.x.max() <= stroke)
     rated = result.params.supply.rated_pressure / relief         # as a ratio to the relief
     safe = finite and peak <= rated and stroke_ok
-    codes = sorted({int(c) for c in np.unique(result.fault) if c > 0})
+    codes = sorted({f["code"] for raised in faults_raised(result).values() for f in raised})
     cycle = result_limit_cycle(result)
     key = PRIMARY_KEYS[window.primary]
     metrics = window_metrics(result, window)

@@ -201,11 +201,6 @@ def disturbance_speed_equivalents(result) -> dict[str, np.ndarray]:
     return out
 
 
-def matched_disturbance_speed(result) -> np.ndarray:
-    """The sum of :func:`disturbance_speed_equivalents` [m/s] (N, 2); zero without any."""
-    return sum(disturbance_speed_equivalents(result).values(), np.zeros_like(result.x))
-
-
 def faults_raised(result) -> dict[str, list[dict]]:
     """The fault codes the controller raised, per cylinder: ``code``, ``name``, the first and
     last sample with it ``first_s``, ``last_s`` [s] and its ``share`` of the run's samples

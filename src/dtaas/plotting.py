@@ -105,6 +105,20 @@ def _shade_faults(ax, results: dict, columns) -> bool:
     return raised
 
 
+def _finish_row(ax_q, ax_e, results: dict, columns, labels: tuple[str, str],
+                titles: tuple[str, str]) -> bool:
+    """Fault hatching, axis labels, titles, grid and legend of one row of a 2 x 2 figure (a
+    quantity and its error); returns whether a controller raised a fault on ``columns``."""
+    faults = _shade_faults(ax_q, results, columns)
+    _shade_faults(ax_e, results, columns)
+    for ax, label, title in zip((ax_q, ax_e), labels, titles):
+        ax.set_ylabel(label)
+        ax.set_title(title)
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize=7)
+    return faults
+
+
 def _title(scenario, what: str, inputs: str, faults: bool = False) -> str:
     figure = f" ({scenario.paper_figure})" if scenario.paper_figure else ""
     return (f"{scenario.name}{figure}{what}, {inputs}"
@@ -138,15 +152,11 @@ def tracking_figure(results: dict, inputs: str) -> Figure:
         _annotate(ax_e, [e * 1e3 for e in errors], [e * 1e3 for e in ranked], "mm",
                   window.start[i], window.stop, window.name, window.band[i] * 1e3,
                   disturbance_onsets(first.scenario, (cyl,)))
-        faults |= _shade_faults(ax_x, results, [i])
-        _shade_faults(ax_e, results, [i])
-        ax_x.set_ylabel(f"{cyl} rod position [mm]")
-        ax_e.set_ylabel(f"{cyl} tracking error [mm]")
-        ax_x.set_title(f"({'ac'[i]}) {cyl} cylinder")
-        ax_e.set_title(f"({'bd'[i]}) {cyl} cylinder error; y-axis: what the window ranks")
-        for ax in (ax_x, ax_e):
-            ax.grid(True, alpha=0.3)
-            ax.legend(loc="best", fontsize=7)
+        faults |= _finish_row(ax_x, ax_e, results, [i],
+                              (f"{cyl} rod position [mm]", f"{cyl} tracking error [mm]"),
+                              (f"({'ac'[i]}) {cyl} cylinder",
+                               f"({'bd'[i]}) {cyl} cylinder error; y-axis: what the window "
+                               f"ranks"))
     for ax in axes[1]:
         ax.set_xlabel("time [s]")
     fig.suptitle(_title(first.scenario, "", inputs, faults))
@@ -177,15 +187,10 @@ def platform_figure(results: dict, inputs: str) -> Figure:
         m = window_slice(first.t, min(window.start), window.stop)
         _annotate(ax_e, errors, [e[m] for e in errors], unit, min(window.start), window.stop,
                   window.name, None, disturbance_onsets(sc, CYLINDERS))
-        faults |= _shade_faults(ax_q, results, [0, 1])
-        _shade_faults(ax_e, results, [0, 1])
-        ax_q.set_ylabel(f"platform {what} [{unit}]")
-        ax_e.set_ylabel(f"{what} error [{unit}]")
-        ax_q.set_title(f"({'ac'[i]}) platform {what}")
-        ax_e.set_title(f"({'bd'[i]}) {what} error; y-axis: the window")
-        for ax in (ax_q, ax_e):
-            ax.grid(True, alpha=0.3)
-            ax.legend(loc="best", fontsize=7)
+        faults |= _finish_row(ax_q, ax_e, results, [0, 1],
+                              (f"platform {what} [{unit}]", f"{what} error [{unit}]"),
+                              (f"({'ac'[i]}) platform {what}",
+                               f"({'bd'[i]}) {what} error; y-axis: the window"))
     for ax in axes[1]:
         ax.set_xlabel("time [s]")
     fig.suptitle(_title(sc, ": platform", inputs, faults))

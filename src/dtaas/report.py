@@ -8,9 +8,9 @@ from typing import Callable
 
 from .control.gains import GainSet
 from .experiment import (CONTROLLERS, FAULT_MEANING, Inputs, OutputFolder, comparison_table,
-                         fault_lines, gain_cell, improvement_percent, metrics_document,
-                         note_lines, paper_results, ranking_holds, run_controllers, value_cell,
-                         write_scenario_files)
+                         fault_lines, gain_cell, improvement_percent, integrator_text,
+                         metrics_document, note_lines, paper_results, ranking_holds,
+                         run_controllers, value_cell, write_scenario_files)
 from .metrics import PRIMARY_KEYS
 from .params import Params
 from .plant.layout import CYLINDERS
@@ -49,11 +49,10 @@ def _header(prov: dict) -> list[str]:
              + (f", changed from nominal: {changed}" if changed else ", nominal"))
     gains = prov["gains"]
     source = "" if gains["path"] is None else f" from `{gains['path']}`"
-    setting = (f"rtol {sim['rtol']:g}" if sim["integrator"] == "dopri5"
-               else f"{sim['substeps']} substeps per sample")
+    integrator = integrator_text(sim["integrator"], sim["rtol"], sim["substeps"])
     return [f"Produced by dtaas {prov['dtaas_version']}: gains `{gains['name']}`{source} "
-            f"(SHA-256 `{gains['sha256']}`); plant: {plant}; integrator `{sim['integrator']}` "
-            f"({setting}), sample time {sim['sample_time_s']:g} s; noise seed {prov['seed']}. "
+            f"(SHA-256 `{gains['sha256']}`); plant: {plant}; integrator {integrator}, "
+            f"sample time {sim['sample_time_s']:g} s; noise seed {prov['seed']}. "
             f"Each scenario's `metrics.json` records its own provenance (docs/outputs.md).", ""]
 
 
