@@ -179,6 +179,25 @@ def test_perturbed_params_are_drawn_around_the_base_plant():
                                rtol=1e-12)
 
 
+def test_the_heavy_soft_draw_reaches_the_heavier_and_softer_plants():
+    draws = [perturbed_params(None, seed, "heavy-soft") for seed in range(200)]
+    expected = {"platform.mass": (2000.0, 3500.0), "platform.cg_offset": (0.2, 0.4),
+                "fluid.bulk_modulus": (0.7e9, 1.0e9), "supply.supply_pressure": (14e6, 16e6)}
+    for name, (lo, hi) in expected.items():
+        values = _drawn(draws, name)
+        assert values.min() >= lo * (1 - 1e-12) and values.max() <= hi * (1 + 1e-12), name
+        assert values.max() - values.min() > 0.8 * (hi - lo), name
+    rows = {r["parameter"]: r for r in perturbation_table(None, "heavy-soft")}
+    assert (rows["platform.mass"]["from"], rows["platform.mass"]["to"]) == pytest.approx(
+        (2000.0, 3500.0))
+    # the other parameters are drawn as in the model's ranges, from the same stream
+    same = _drawn(draws, "friction.coulomb")
+    assert np.array_equal(same, _drawn([perturbed_params(None, s) for s in range(200)],
+                                       "friction.coulomb"))
+    with pytest.raises(InputError, match="draw 'soft' is not known; expected one of model"):
+        perturbed_params(None, 0, "soft")
+
+
 def test_a_draw_that_is_not_a_valid_plant_names_the_parameter():
     base = Params().replace(valve={"discharge_coefficient": 0.97})   # x 1.077 passes 1
     with pytest.raises(InputError, match=r"drawn around the base plant.*discharge_coefficient"):

@@ -30,7 +30,9 @@ def test_compare_writes_table_metrics_csv_and_figures(tmp_path, capsys):
                 assert f"{c}_{k}_{q}" in header
     assert header[0] == "t_s" and "asmc_front_disturbance_estimate_m_per_s" in header
     assert (out / "tracking.png").stat().st_size > 10_000
-    assert not any(p.name.startswith(".partial") for p in out.iterdir())
+    assert sorted(p.name for p in out.iterdir()) == ["log-asmc.csv", "log-pid.csv", "log-smc.csv",
+                                                     "metrics.json", "tracking.png",
+                                                     "trajectories.csv"]
 
 
 def test_compare_refuses_to_overwrite_earlier_results(tmp_path, capsys):
@@ -51,7 +53,8 @@ def test_run_one_controller(tmp_path):
     doc = json.loads((out / "metrics.json").read_text())
     assert list(doc["controllers"]) == ["asmc"]
     assert "step" in doc["controllers"]["asmc"]["windows"]
-    assert (out / "disturbance.png").exists()
+    assert sorted(p.name for p in out.iterdir()) == ["disturbance.png", "log.csv", "metrics.json",
+                                                     "tracking.png", "trajectories.csv"]
 
 
 def test_scenarios_lists_the_six_paper_scenarios_then_the_faults(capsys):
@@ -101,6 +104,7 @@ def test_report_covers_every_scenario_beside_the_paper(report):
                  "target-disturbance"):
         assert f"## {name} " in text
         assert (out / name / "tracking.png").exists()
+        assert not list((out / name).glob("log*")), name        # no rig logs in a report
     assert "28.34 / 18.67 / 13.38" in text          # the paper's step numbers, front
     assert text.startswith("# DTAAS controller comparison\n\nProduced by dtaas ")
     assert "| paper: ASMC vs PID [% lower] | here: ASMC vs PID [% lower] |" in text
@@ -158,6 +162,17 @@ def test_unusable_out_fails_at_once_with_one_line(tmp_path, capsys):
 def test_report_does_not_rank_step_large(report):
     section = (report / "report.md").read_text().split("## step-large ")[1].split("## ")[0]
     assert "not ranked" in section and "ranking ASMC" not in section
+
+
+def test_report_progress_off_a_terminal_is_one_line_per_scenario(report, tmp_path, capsys):
+    """Not on a terminal: a plain line as each scenario's runs and files are done, no bar
+    (no carriage return), and the same report as without watching it."""
+    out = tmp_path / "rep"
+    assert main(["report", "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if not line.startswith("compiling the simulator")]
+    assert "\r" not in err and lines == [f"{i}/6 scenarios" for i in range(1, 7)]
+    assert (out / "report.md").read_bytes() == (report / "report.md").read_bytes()
 
 
 def test_failed_integration_is_one_line_exit_code_1_and_writes_nothing(tmp_path, capsys,

@@ -30,9 +30,10 @@ from dtaas.export.verify import (AsController, CStepper, FmuStepper, StStepper, 
                                  build_c_library, compare, record, replayed,
                                  with_bad_samples)
 from dtaas.interface import HydraulicPlant, run_with_plant  # noqa: E402
+from dtaas.control.layout import KINDS  # noqa: E402
 from dtaas.scenario import builtin_names  # noqa: E402
 
-CONTROLLERS = ("pid", "smc", "asmc")
+CONTROLLERS = tuple(KINDS)        # the paper's three and the ADRC baseline
 GAINS = ("paper", "tuned")
 SCENARIOS = tuple(builtin_names("scenarios")) + tuple(builtin_names("faults"))
 MERGING = str(Path(__file__).parent / "data" / "merging-gains.toml")

@@ -71,7 +71,7 @@ def test_supply_drop_slows_the_full_opening_speed():
 
 
 def test_faults_command_prints_the_table(capsys):
-    assert main(["faults", "--controller", "asmc"]) == 0
+    assert main(["faults", "--controllers", "asmc"]) == 0
     out = capsys.readouterr().out
     for name in FAULTS:
         assert name in out

@@ -132,3 +132,138 @@ def test_the_compiled_inverse_grid_is_the_controllers_inverse():
         one = [dead_zone_inverse(x, v.deadzone_lower, v.deadzone_upper, v.slope_lower,
                                  v.slope_upper, width) for x in xv]
         assert np.array_equal(grid, one)
+
+
+def _bits(a) -> np.ndarray:
+    """The bit patterns of a float or complex array (signed zeros and NaNs included)."""
+    a = np.ascontiguousarray(a)
+    return a.view(np.int64) if a.dtype == np.float64 else a.view(np.float64).view(np.int64)
+
+
+def _candidates():
+    """Each law at the paper gains and at gains far from them, at two slopes and two
+    composite gains: loops stable and unstable, with and without crossings."""
+    rng = np.random.default_rng(7)
+    for controller in ("pid", "smc", "asmc"):
+        for scale in (1.0, *10.0 ** rng.uniform(-1.5, 1.5, 2)):
+            values = dict(PAPER[controller])
+            for key in ("kp", "ki", "k1", "k3", "gamma"):
+                if key in values:
+                    values[key] *= scale
+            for slope in ((None,) if controller == "pid" else (3.0 * scale, 40.0)):
+                for kg in (1.0, 2.4):
+                    yield controller, values, slope, kg
+
+
+def test_the_compiled_loops_are_the_array_expressions_bit_for_bit(ops):
+    """fast_margins' compiled loop response and closed-loop matrix equal, bit for bit, the
+    NumPy array expressions of the same formulas (the code they replaced), on every operating
+    point."""
+    params = Params()
+    ts = params.simulation.sample_time
+    for controller, values, slope, kg in _candidates():
+        (s_ss, f_ss), (s_z, f_z) = L._law_data(controller, L._key(values), ts, slope)
+        for op in ops:
+            (ap, bp, cp, _), _, _, pz = L._plant_data(params, op)
+            coef = np.array([L.law_coefficients(controller, values, params, op, c, kg)
+                             for c in (0, 1)])
+            i, j = op.cylinder, 1 - op.cylinder
+            ki, kj = (np.stack([coef[c][0] * s_z, coef[c][1] * f_z, coef[c][2] * f_z], axis=1)
+                      for c in (i, j))
+            ri, rj = slice(3 * i, 3 * i + 3), slice(3 * j, 3 * j + 3)
+            a, c = pz[:, rj, j], pz[:, rj, i]
+            y_j = c + a * (np.sum(kj * c, axis=1) / (1.0 - np.sum(kj * a, axis=1)))[:, None]
+            y_i = pz[:, ri, i] + pz[:, ri, j] * np.sum(kj * y_j, axis=1)[:, None]
+            expected = -np.sum(ki * y_i, axis=1)
+            got = L._loop_response(pz, i, coef, s_z, f_z)
+            assert np.array_equal(_bits(got), _bits(expected)), (controller, op.name)
+            n = ap.shape[0]
+            blocks = [s_ss, f_ss, f_ss]
+            m = sum(b[0].shape[0] for b in blocks)
+            a_cl = np.zeros((n + 2 * m, n + 2 * m))
+            a_cl[:n, :n] = ap
+            o = n
+            for cyl in (0, 1):
+                sel, bcol = cp[3 * cyl:3 * cyl + 3], bp[:, [cyl]]
+                for r, ((ak, bk, ck, dk), scale) in enumerate(zip(blocks, coef[cyl])):
+                    q = ak.shape[0]
+                    a_cl[:n, :n] += scale * dk[0, 0] * bcol @ sel[[r]]
+                    a_cl[o:o + q, o:o + q] = ak
+                    a_cl[o:o + q, :n] = bk @ sel[[r]]
+                    a_cl[:n, o:o + q] = scale * bcol @ ck
+                    o += q
+            got = L._closed_loop_matrix(ap, bp, cp, *s_ss, *f_ss, coef)
+            assert np.array_equal(_bits(got), _bits(a_cl)), (controller, op.name)
+
+
+def _margins_by_numpy(response, omega):
+    """margins_from_response written with np.unwrap and array expressions (the code the
+    compiled crossing search replaced)."""
+    lm = np.log(np.abs(response))
+    ph = np.degrees(np.unwrap(np.angle(response)))
+    pm, w_gc = math.inf, math.nan
+    crossings = np.nonzero(np.sign(lm[:-1]) != np.sign(lm[1:]))[0]
+    if crossings.size:
+        i = crossings[0]
+        f = lm[i] / (lm[i] - lm[i + 1])
+        pm = float(L._wrap180(ph[i] + f * (ph[i + 1] - ph[i]) + 180.0))
+        w_gc = float(omega[i] * (omega[i + 1] / omega[i]) ** f)
+    q = (ph + 180.0) / 360.0
+    gm, w_pc = math.inf, math.nan
+    for i in np.nonzero(np.floor(q[:-1]) != np.floor(q[1:]))[0]:
+        k = max(np.floor(q[i]), np.floor(q[i + 1]))
+        f = (k - q[i]) / (q[i + 1] - q[i])
+        db = abs(float(lm[i] + f * (lm[i + 1] - lm[i]))) * 20.0 / math.log(10.0)
+        if db < gm:
+            gm, w_pc = db, float(omega[i] * (omega[i + 1] / omega[i]) ** f)
+    last = response[-1]
+    if abs(last.imag) <= 1e-9 * abs(last) and last.real < 0.0:
+        db = abs(20.0 * math.log10(-last.real))
+        if db < gm:
+            gm, w_pc = db, float(omega[-1])
+    return pm, gm, w_gc, w_pc
+
+
+def test_the_compiled_crossing_search_is_the_numpy_one_bit_for_bit(ops):
+    """margins_from_response equals its np.unwrap version bit for bit: on the tuning's loops
+    and on random loops with many crossings and real negative responses (phase on the
+    -180 deg boundary)."""
+    params = Params()
+    ts = params.simulation.sample_time
+    omega, z = L._frequency_points(ts)
+    responses = []
+    for controller, values, slope, kg in _candidates():
+        law = L._law_data(controller, L._key(values), ts, slope)[1]
+        for op in ops[::3]:
+            coef = np.array([L.law_coefficients(controller, values, params, op, c, kg)
+                             for c in (0, 1)])
+            responses.append(L._loop_response(L._plant_data(params, op)[3], op.cylinder,
+                                              coef, *law))
+    rng = np.random.default_rng(0)
+    for n in range(300):
+        poles = rng.uniform(0.3, 0.999, 4) * np.exp(1j * rng.uniform(0.0, 3.1, 4))
+        zeros = rng.uniform(0.1, 1.2, 3) * np.exp(1j * rng.uniform(0.0, 3.1, 3))
+        r = (10.0 ** rng.uniform(-3, 2) * np.prod([z - q for q in zeros], axis=0)
+             / np.prod([(z - p) * (z - np.conj(p)) for p in poles], axis=0)
+             * z ** -float(rng.integers(0, 6)))
+        responses.append(-np.abs(r) + 0j if n % 7 == 0 else r)
+    for r in responses:
+        got, expected = L.margins_from_response(r, omega), _margins_by_numpy(r, omega)
+        assert [float(v).hex() for v in got] == [float(v).hex() for v in expected]
+
+
+def test_cached_law_responses_are_keyed_by_content():
+    """The law's responses come back equal after every cache is emptied, a new table with
+    the same content finds the same entry, and a changed pressure filter changes F alone."""
+    ts = Params().simulation.sample_time
+    values = dict(PAPER["asmc"])
+    (s_ss, f_ss), (s_z, f_z) = L._law_data("asmc", L._key(values), ts, 5.0)
+    assert L._law_data("asmc", L._key(dict(values)), ts, 5.0)[1][0] is s_z
+    for cache in (L._law_data, L._filter_data, L._law_parts, L._slope_free_parts,
+                  L._frequency_points):
+        cache.cache_clear()
+    (s_ss2, f_ss2), (s_z2, f_z2) = L._law_data("asmc", L._key(values), ts, 5.0)
+    assert np.array_equal(_bits(s_z2), _bits(s_z)) and np.array_equal(_bits(f_z2), _bits(f_z))
+    assert all(np.array_equal(a, b) for a, b in zip(s_ss + f_ss, s_ss2 + f_ss2))
+    slower = L._law_data("asmc", L._key({**values, "pressure_filter": 0.4}), ts, 5.0)[1]
+    assert np.array_equal(slower[0], s_z) and not np.allclose(slower[1], f_z)

@@ -275,7 +275,8 @@ def test_outputs_are_bit_for_bit_reproducible(tmp_path):
         assert main(["compare", str(scenario), "--out", str(folder)]) == 3
     names = sorted(p.name for p in folders[0].iterdir())
     assert names == sorted(p.name for p in folders[1].iterdir())
-    assert {"metrics.json", "trajectories.csv", "tracking.png", "disturbance.png"} <= set(names)
+    assert {"metrics.json", "trajectories.csv", "tracking.png", "disturbance.png", "log-pid.csv",
+            "log-smc.csv", "log-asmc.csv"} <= set(names)
     for name in names:
         assert (folders[0] / name).read_bytes() == (folders[1] / name).read_bytes(), name
 

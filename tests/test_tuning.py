@@ -7,6 +7,7 @@ gain margin on the linearised truth model, the chattering limit and the detuned-
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tomllib
 from importlib import resources
@@ -101,6 +102,22 @@ def test_asmc_margins_are_the_worst_over_points_slopes_and_composite_gains():
     assert worst.stable == all(e.margins.stable for e in each)
 
 
+@pytest.mark.parametrize("controller", T.CONTROLLERS)
+def test_design_margins_are_the_loops_computed_one_by_one(controller):
+    """design_margins computes a loop once per point, composite gain and slope (the SMC's
+    grid has two slopes over many |s|): every entry is what its own fast_margins call gives,
+    bit for bit."""
+    vals = T.gain_values(controller, {})[controller]
+    _, each = T.design_margins(controller, vals)
+    if controller == "smc":
+        assert len({e.surface_slope for e in each}) == 2 < len({e.surface_mm for e in each})
+    hexed = lambda m: [float(v).hex() for v in dataclasses.astuple(m)]   # noqa: E731
+    for e in each:
+        alone = L.fast_margins(controller, vals, Params(), e.op, e.surface_slope,
+                               e.composite_gain)
+        assert hexed(e.margins) == hexed(alone)
+
+
 # ------------------------------------------------------------------ the shipped gain set
 
 @pytest.fixture(scope="module")
@@ -138,6 +155,8 @@ def test_tuned_gains_meet_margins_on_the_truth_model(tuned, controller):
     worst, each = T.design_margins(controller, tuned.values[controller])
     if controller == "pid":                         # every operating point
         assert len(each) == 8
+    elif controller == "adrc":                      # ... at both ends of the composite
+        assert len(each) == 16 and {e.composite_gain for e in each} - {1.0}
     else:                                           # and the |s| range up to saturation
         assert len(each) > 16 and min(e.surface_mm for e in each) == 0.0
     assert worst.stable
@@ -247,11 +266,12 @@ def test_write_gain_file_rejects_an_invalid_table(tmp_path, tuned):
 
 
 def test_tune_runs_its_budget_and_is_deterministic(monkeypatch):
-    """A tiny population and budget: same seed, same gains, within the bounds."""
+    """A tiny population and budget: same seed, same gains, within the bounds, in one process
+    or on the two-worker pool (one candidate per task)."""
     monkeypatch.setattr(T.setup, "POPULATION", 5)
     lines = []
     a = T.tune("smc", budget=10, seed=3, progress=lines.append)
-    b = T.tune("smc", budget=10, seed=3)
+    b = T.tune("smc", budget=10, seed=3, workers=2)
     assert a == b
     assert any("10 evaluations" in line for line in lines), lines
     for key, lo, hi, _ in T.SEARCH_SPACE["smc"]:

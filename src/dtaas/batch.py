@@ -89,16 +89,36 @@ PERTURBATIONS: tuple[Perturbation, ...] = (
     Perturbation("friction", "coulomb", "scale", 300.0 / 800.0, 2000.0 / 800.0),  # [300, 2000] N
     Perturbation("valve", "port_area", "scale", 0.5, 2.0),   # rated flow [8, 32] L/min
 )
+# Heavier drill units on softer oil and a weaker supply (issue "quiet control"): the platform
+# mass up to 1.75 x, the centre of gravity up to 0.4 m forward, the bulk modulus down to
+# 0.7 GPa, the supply down to 14 MPa, which bring the load resonance down toward the loop's
+# bandwidth; the other parameters as in PERTURBATIONS.
+_HEAVY_SOFT = {("platform", "mass"): ("scale", 1.0, 1.75),             # [2000, 3500] kg
+               ("platform", "cg_offset"): ("offset", 0.0, 0.2),        # [0.2, 0.4] m
+               ("fluid", "bulk_modulus"): ("scale", 0.7, 1.0),         # [0.7, 1.0] GPa
+               ("supply", "supply_pressure"): ("scale", 14.0 / 16.0, 1.0)}   # [14, 16] MPa
+DRAWS: dict[str, tuple[Perturbation, ...]] = {
+    "model": PERTURBATIONS,
+    "heavy-soft": tuple(Perturbation(p.table, p.key, *_HEAVY_SOFT[p.table, p.key])
+                        if (p.table, p.key) in _HEAVY_SOFT else p for p in PERTURBATIONS),
+}
 
 
-def perturbation_table(base: Params | None = None) -> list[dict[str, Any]]:
-    """The ranges drawn around ``base`` (None: nominal), one row per parameter in the order
+def _draw(name: str) -> tuple[Perturbation, ...]:
+    if name not in DRAWS:
+        raise InputError(f"draw {name!r} is not known; expected one of {', '.join(DRAWS)}")
+    return DRAWS[name]
+
+
+def perturbation_table(base: Params | None = None, draw: str = "model") -> list[dict[str, Any]]:
+    """The ranges of ``draw`` (:data:`DRAWS`) around ``base`` (None: nominal), one row per
+    parameter in the order
     drawn: ``parameter`` (table.key), ``unit``, ``kind``, ``low``, ``high`` (factor [-] or
     offset [unit]), ``base`` and the resulting absolute range ``from``, ``to`` [unit]. The
     relief pressure is not drawn: it keeps its ratio to the drawn supply pressure."""
     base = base or Params()
     rows = []
-    for p in PERTURBATIONS:
+    for p in _draw(draw):
         group = getattr(base, p.table)
         value = getattr(group, p.key)
         ends = sorted(_perturbed(p, value, x) for x in (p.low, p.high))
@@ -114,8 +134,9 @@ def _perturbed(p: Perturbation, base: float, draw: float) -> float:
 
 
 def perturbed_params(base: Params | None = None,
-                     rng: np.random.Generator | int | None = None) -> Params:
-    """A plant drawn uniformly within :data:`PERTURBATIONS` around ``base`` (None: nominal).
+                     rng: np.random.Generator | int | None = None, draw: str = "model") -> Params:
+    """A plant drawn uniformly within the ranges ``draw`` (:data:`DRAWS`; "model":
+    :data:`PERTURBATIONS`) around ``base`` (None: nominal).
 
     Every entry is drawn, in a fixed order from ``rng`` (a Generator or a seed), so a seed
     gives a plant. The port relief keeps its ratio to the supply pressure in ``base``, so
@@ -127,7 +148,7 @@ def perturbed_params(base: Params | None = None,
     base = base or Params()
     rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     changes: dict[str, dict[str, float]] = {}
-    for p in PERTURBATIONS:
+    for p in _draw(draw):
         value = _perturbed(p, getattr(getattr(base, p.table), p.key),
                            float(rng.uniform(p.low, p.high)))
         changes.setdefault(p.table, {})[p.key] = value

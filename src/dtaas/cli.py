@@ -2,7 +2,8 @@
 
 Bad input (files, parameters, folders) ends with a one-line message and exit code 2; a
 ``run``, ``compare`` or ``report`` in which a controller raised faults writes its results and
-ends with exit code 3 (docs/outputs.md).
+ends with exit code 3; an ``identify`` whose fit did not converge writes its files and ends
+with exit code 4 (docs/outputs.md).
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ import click
 
 from ._numba_cache import loop_is_compiled
 from .control.gains import load_gains
+from .control.layout import KINDS
+from .batch import DRAWS
 from .errors import InputError, SimulationError
 from .experiment import (CONTROLLERS, FAULT_MEANING, Inputs, OutputFolder,
                          check_trajectory_format, comparison_table, describe_inputs,
@@ -42,6 +45,13 @@ _scheduler = click.option("--scheduler", envvar="DTAAS_SCHEDULER", default=None,
                           help="Address of a dask.distributed scheduler (tcp://host:port) to "
                                "run on [env DTAAS_SCHEDULER; default: the local cores]; the "
                                "results are the same.")
+_controllers = click.option("--controllers", "controller_names", default=",".join(CONTROLLERS),
+                            show_default=True,
+                            help=f"Comma-separated controllers, of {', '.join(KINDS)}.")
+_design = click.option("--design-params", "design_file",
+                       type=click.Path(dir_okay=False, path_type=Path), default=None,
+                       help="TOML file of what the controllers believe, e.g. identified "
+                            "(docs/identification.md) [default: the --params plant].")
 _format = click.option("--format", "fmt", type=click.Choice(("csv", "parquet")), default="csv",
                        show_default=True,
                        help="Trajectories file: CSV, or Parquet (needs dtaas[parquet]).")
@@ -91,18 +101,29 @@ def _faults_exit_code(lines: list[str]) -> int:
     return FAULTS_RAISED
 
 
-def _compare(scenario: str, controllers, out: Path, params_file, gains: str,
-             overwrite: bool, fmt: str) -> int:
+def _compare(scenario: str, controllers, out, params_file, gains: str,
+             overwrite: bool, fmt: str, design_file: Path | None = None,
+             plant_file: Path | None = None, plant_map: Path | None = None) -> int:
+    """Run ``controllers`` (None: the scenario file's, else the ASMC) on ``scenario`` and
+    write the results into ``out``: a folder, or a function of the controllers run that
+    gives the default one."""
+    from .plant.fmu import fmu_plant
     check_trajectory_format(fmt)
     params = load_params(params_file)
+    design = load_params(design_file) if design_file else None
     gain_set = load_gains(gains)
     sc = load_scenario(scenario, params)
+    controllers = tuple(c or sc.controller or "asmc" for c in controllers)
+    out = out(controllers) if callable(out) else out
+    plant = fmu_plant(plant_file, plant_map, params, sc)   # a no-op context: built-in plant
     folder = OutputFolder(out, overwrite)
-    results = run_controllers(sc, controllers, params=params, gains=gain_set,
-                              progress=_progress)
-    doc = metrics_document(sc, results, Inputs(scenario, params_file, gains))
+    with plant as fmu:
+        results = run_controllers(sc, controllers, params=params, gains=gain_set,
+                                  design_params=design, progress=_progress, plant=fmu)
+    doc = metrics_document(sc, results, Inputs(scenario, params_file, gains, design_file,
+                                               plant=fmu.files if fmu else None))
     with folder as stage:
-        written = write_scenario_files(stage, sc, results, doc, fmt)
+        written = write_scenario_files(stage, sc, results, doc, fmt, logs=True)
     window = sc.paper_window()
     figure = f" ({sc.paper_figure})" if sc.paper_figure else ""
     click.echo(f"\n{sc.name}{figure}, {describe_inputs(doc['provenance'])}, metrics over window "
@@ -113,42 +134,61 @@ def _compare(scenario: str, controllers, out: Path, params_file, gains: str,
     return code
 
 
+def _fmu_plant_options(f):
+    """--plant FILE.fmu and --plant-map MAP.toml (docs/fmu-plant.md)."""
+    f = click.option("--plant-map", "plant_map", default=None,
+                     type=click.Path(dir_okay=False, path_type=Path),
+                     help="Map of the --plant FMU's variables [default: FILE.toml beside "
+                          "FILE.fmu].")(f)
+    return click.option("--plant", "plant_file", default=None,
+                        type=click.Path(dir_okay=False, path_type=Path),
+                        help="FMI 2.0 co-simulation FMU of the hydraulics to run instead of "
+                             "the built-in plant (docs/fmu-plant.md).")(f)
+
+
 @cli.command()
 @click.argument("scenario")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Output folder [default: results/SCENARIO].")
+@_controllers
 @_format
+@_design
+@_fmu_plant_options
 @common_options
-def compare(scenario: str, out: Path | None, fmt: str, params_file, gains: str,
-            overwrite: bool) -> int:
-    """Run PID, SMC and ASMC on SCENARIO (a built-in name or a scenario file).
+def compare(scenario: str, out: Path | None, controller_names: str, fmt: str, design_file,
+            plant_file, plant_map, params_file, gains: str, overwrite: bool) -> int:
+    """Run PID, SMC and ASMC (or --controllers) on SCENARIO (a built-in name or a scenario
+    file).
 
     Exit code 3 if a controller raised faults (listed under the table; docs/outputs.md).
     """
-    return _compare(scenario, CONTROLLERS, out or Path("results") / Path(scenario).stem,
-                    params_file, gains, overwrite, fmt)
+    return _compare(scenario, _controller_list(controller_names),
+                    out or Path("results") / Path(scenario).stem,
+                    params_file, gains, overwrite, fmt, design_file, plant_file, plant_map)
 
 
 @cli.command()
 @click.argument("scenario")
-@click.option("--controller", type=click.Choice(CONTROLLERS), default="asmc",
-              show_default=True)
+@click.option("--controller", type=click.Choice(tuple(KINDS)), default=None,
+              help="[default: the one the scenario file names, else asmc]")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Output folder [default: results/SCENARIO-CONTROLLER].")
 @_format
+@_design
+@_fmu_plant_options
 @common_options
-def run(scenario: str, controller: str, out: Path | None, fmt: str, params_file, gains: str,
-        overwrite: bool) -> int:
+def run(scenario: str, controller: str, out: Path | None, fmt: str, design_file, plant_file,
+        plant_map, params_file, gains: str, overwrite: bool) -> int:
     """Run one controller on SCENARIO (exit code 3 if it raised faults)."""
-    return _compare(scenario, (controller,), out or Path("results") / f"{Path(scenario).stem}-"
-                    f"{controller}", params_file, gains, overwrite, fmt)
+    return _compare(scenario, (controller,), out or (
+        lambda run: Path("results") / f"{Path(scenario).stem}-{run[0]}"), params_file, gains,
+        overwrite, fmt, design_file, plant_file, plant_map)
 
 
 @cli.command()
-@click.option("--controller", "controllers", type=click.Choice(CONTROLLERS), multiple=True,
-              help="Controller(s) to run [default: all three].")
+@_controllers
 @plant_options
-def faults(controllers, params_file, gains: str) -> int:
+def faults(controller_names: str, params_file, gains: str) -> int:
     """Run the built-in fault scenarios and print the table of outcomes.
 
     Exit code 1 if any run is neither "in spec" nor "fault detected and safe".
@@ -159,7 +199,7 @@ def faults(controllers, params_file, gains: str) -> int:
     outcomes = []
     for name in builtin_names("faults"):
         sc = load_scenario(name, params)
-        for result in run_controllers(sc, controllers or CONTROLLERS, params=params,
+        for result in run_controllers(sc, _controller_list(controller_names), params=params,
                                       gains=gain_set, progress=_progress).values():
             outcomes.append(judge(result))
     click.echo(f"\nfault scenarios, gains '{gain_set.name}', plant "
@@ -203,12 +243,18 @@ def _integrator(params: Params) -> str:
               help="Worker processes [default: every core].")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Output folder [default: results/robustness-SCENARIO].")
+@click.option("--draw", type=click.Choice(tuple(DRAWS)), default="model", show_default=True,
+              help="The ranges drawn: docs/model.md's, or heavier drill units on softer oil "
+                   "and a weaker supply (heavy-soft).")
 @_scheduler
+@_controllers
+@_design
 @common_options
-def robustness(scenario: str, runs: int, seed: int, workers, out: Path | None, scheduler,
-               params_file, gains: str, overwrite: bool) -> None:
+def robustness(scenario: str, runs: int, seed: int, draw: str, workers, out: Path | None,
+               scheduler, controller_names: str, design_file, params_file, gains: str,
+               overwrite: bool) -> None:
     """Monte Carlo study: PID, SMC and ASMC on the same plants drawn around the --params plant
-    (ranges relative to it, dtaas.batch.PERTURBATIONS)."""
+    (ranges relative to it, dtaas.batch.DRAWS)."""
     import json
 
     from .experiment import study_provenance, text_table
@@ -220,9 +266,11 @@ def robustness(scenario: str, runs: int, seed: int, workers, out: Path | None, s
     sc = load_scenario(scenario, base)
     out = out or Path("results") / f"robustness-{Path(scenario).stem}"
     folder = OutputFolder(out, overwrite)
-    click.echo(f"{runs} plants x {len(CONTROLLERS)} controllers on {sc.name}", err=True)
-    study = robustness_study(sc, runs=runs, seed=seed, gains=gain_set, base=base,
-                             workers=workers, scheduler=scheduler,
+    names = _controller_list(controller_names)
+    click.echo(f"{runs} plants x {len(names)} controllers on {sc.name}", err=True)
+    study = robustness_study(sc, names, runs=runs, seed=seed, gains=gain_set, base=base,
+                             design=load_params(design_file) if design_file else None,
+                             draw=draw, workers=workers, scheduler=scheduler,
                              progress=_RunCounter("runs"))
     fmt = lambda v: "-" if v is None else f"{v:.4g}"  # noqa: E731
     rows = [[c, cyl, str(m["limit_cycles"])] + [fmt(m[k]) for k in (
@@ -239,17 +287,19 @@ def robustness(scenario: str, runs: int, seed: int, workers, out: Path | None, s
         cols, data = runs_table(study)
         (stage / "runs.csv").write_text("\n".join(",".join(map(str, r)) for r in [cols] + data)
                                         + "\n", encoding="utf-8")
-        summary = {k: study[k] for k in ("scenario", "metric", "runs", "seed", "gains")}
-        summary.update(base_plant=plant, ranges=study["ranges"], limit_cycle_rule=rule,
+        summary = {k: study[k] for k in ("scenario", "metric", "runs", "seed", "gains", "draw")}
+        summary.update(base_plant=plant, design_model=str(design_file or plant), ranges=study["ranges"], limit_cycle_rule=rule,
                        summary=study["summary"], errors=study["errors"],
-                       provenance=study_provenance(base, Inputs(scenario, params_file, gains),
+                       provenance=study_provenance(base, Inputs(scenario, params_file, gains,
+                                                                design_file),
                                                    scenario=sc.name, gains=gain_set.name,
                                                    seed=seed))
         (stage / "summary.json").write_text(json.dumps(summary, indent=2) + "\n",
                                             encoding="utf-8")
         save(robustness_figure(study, plant), stage / "robustness.png")
-    click.echo(f"\n{sc.name}: {study['metric']} over {runs} plants (seed {seed}) drawn around "
-               f"the base plant {plant}, gains '{gain_set.name}', {_integrator(base)}\n")
+    click.echo(f"\n{sc.name}: {study['metric']} over {runs} plants (seed {seed}, draw {draw}) "
+               f"drawn around the base plant {plant}, design model {design_file or 'the base plant'}, "
+               f"gains '{gain_set.name}', {_integrator(base)}\n")
     click.echo(text_table(["parameter", "kind", "low", "high", "base", "drawn", "unit"], ranges))
     click.echo("(scale: base x factor in [low, high]; offset: base + [low, high]; the relief "
                "pressure keeps its ratio to the supply)\n")
@@ -265,28 +315,37 @@ def robustness(scenario: str, runs: int, seed: int, workers, out: Path | None, s
 @cli.command()
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path),
               default=Path("results/report"), show_default=True)
+@_controllers
 @_format
+@_design
 @common_options
-def report(out: Path, fmt: str, params_file, gains: str, overwrite: bool) -> int:
+def report(out: Path, controller_names: str, fmt: str, design_file, params_file, gains: str,
+           overwrite: bool) -> int:
     """All built-in scenarios in one Markdown report, beside the paper's numbers (exit code 3
     if a controller raised faults)."""
     from .report import write_report
     check_trajectory_format(fmt)
     params = load_params(params_file)
     path, faults = write_report(out, params=params, gains=load_gains(gains),
-                                inputs=Inputs(params_file=params_file, gains=gains),
-                                overwrite=overwrite, progress=_progress, fmt=fmt)
+                                design=load_params(design_file) if design_file else None,
+                                controllers=tuple(_controller_list(controller_names)),
+                                inputs=Inputs(params_file=params_file, gains=gains,
+                                              design_file=design_file),
+                                overwrite=overwrite, progress=_RunCounter("scenarios"), fmt=fmt)
     click.echo(f"wrote {path}")
     return _faults_exit_code(faults)
 
 
-def _controller_list(text: str) -> list[str]:
-    """``--controllers`` as a list: comma-separated names of built-in controllers."""
+def _controller_list(text: str, allowed=tuple(KINDS)) -> list[str]:
+    """``--controllers`` as a list: comma-separated names of built-in controllers, each
+    once."""
     names = [c.strip() for c in text.split(",") if c.strip()]
-    unknown = [c for c in names if c not in CONTROLLERS]
+    unknown = [c for c in names if c not in allowed]
     if unknown or not names:
         raise InputError(f"--controllers {text!r}: unknown controller "
-                         f"{(unknown or [''])[0]!r}; allowed: {', '.join(CONTROLLERS)}")
+                         f"{(unknown or [''])[0]!r}; allowed: {', '.join(allowed)}")
+    if len(set(names)) < len(names):
+        raise InputError(f"--controllers {text!r}: a controller named twice")
     return names
 
 
@@ -324,16 +383,14 @@ class _TuningProgress:
 
 
 @cli.command()
-@click.option("--controllers", default=",".join(CONTROLLERS), show_default=True,
+@click.option("--controllers", default=",".join(KINDS), show_default=True,
               help="Comma-separated controllers to tune (the others keep the paper gains).")
 @click.option("--budget", type=click.IntRange(24, 10 ** 7), default=1440, show_default=True,
               help="Cost evaluations per controller (multiples of the population, 24).")
 @click.option("--seed", type=click.IntRange(0, 2 ** 32 - 1), default=1, show_default=True)
 @click.option("--workers", type=click.IntRange(1, 256), default=None,
               help="Worker processes [default: every core]; the result does not depend on it.")
-@click.option("--design-params", "design_file",
-              type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="TOML file of what the controllers believe [default: the --params plant].")
+@_design
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True,
               help="Gain file to write.")
 @_scheduler
@@ -356,7 +413,7 @@ def tune(controllers: str, budget: int, seed: int, workers, design_file, out: Pa
     plant = load_params(params_file)
     design = load_params(design_file) if design_file else None
     command = " ".join(["dtaas tune", f"--controllers {','.join(names)}" if names != list(
-        CONTROLLERS) else "", f"--budget {budget} --seed {seed}",
+        KINDS) else "", f"--budget {budget} --seed {seed}",
         f"--params {params_file}" if params_file else "",
         f"--design-params {design_file}" if design_file else "",
         f"--out {out} --overwrite"]).replace("  ", " ").replace("  ", " ")
@@ -381,9 +438,7 @@ def tune(controllers: str, budget: int, seed: int, workers, design_file, out: Pa
 @cli.command()
 @click.option("--controllers", default=",".join(CONTROLLERS), show_default=True,
               help="Comma-separated controllers.")
-@click.option("--design-params", "design_file",
-              type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="TOML file of what the controllers believe [default: the --params plant].")
+@_design
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path),
               default=Path("results/margins"), show_default=True)
 @common_options
@@ -440,31 +495,179 @@ def margins(controllers: str, design_file, out: Path, params_file, gains: str,
 
 @cli.command(name="export")
 @click.argument("target", type=click.Choice(("plc", "c", "fmu")))
-@click.option("--controller", type=click.Choice(CONTROLLERS), required=True,
+@click.option("--controller", type=click.Choice(tuple(KINDS)), required=True,
               help="The controller of one cylinder (the rig runs two instances).")
 @click.option("--dialect", type=click.Choice(("iec", "scl")), default="iec", show_default=True,
               help="plc only: IEC 61131-3 ST (CODESYS, TwinCAT) or a TIA Portal external "
                    "source.")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True,
               help="Folder to write into.")
+@_design
 @common_options
-def export(target: str, controller: str, dialect: str, out: Path, params_file, gains: str,
-           overwrite: bool) -> None:
+def export(target: str, controller: str, dialect: str, out: Path, design_file, params_file,
+           gains: str, overwrite: bool) -> None:
     """Export a controller for the rig: PLC code (.st / .scl and a calling example), C99
-    (.h/.c) or an FMI 2.0 co-simulation FMU; --params is the design model (e.g. identified
-    rig values), --gains the gains (docs/deployment.md)."""
+    (.h/.c) or an FMI 2.0 co-simulation FMU; the design model is --design-params (e.g.
+    identified rig values), else --params; --gains the gains (docs/deployment.md)."""
     from .export import write_export
-    design = load_params(params_file)
+    design_file = design_file or params_file
+    design = load_params(design_file)
     gain_set = load_gains(gains)
     folder = OutputFolder(out, overwrite)
     if target == "fmu":
         _progress("building the FMU (CMake and the C compiler) ...")
     with folder as stage:
         written = write_export(target, controller, gain_set, design, stage, dialect,
-                               design=str(params_file or "nominal"))
+                               design=str(design_file or "nominal"))
     names = ", ".join(p.name for p in written)
     click.echo(f"wrote {names} to {out} ({controller.upper()}, gains '{gain_set.name}', "
-               f"design model {params_file or 'nominal'})")
+               f"design model {design_file or 'nominal'})")
+
+
+@cli.command(name="experiment-plan")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True,
+              help="Folder for the plan's scenario files and command CSVs.")
+@click.option("--check-plants", type=click.IntRange(0, 1000), default=20, show_default=True,
+              help="Plants drawn around --params (docs/model.md sec. 13) the plan is run on "
+                   "to check the strokes (0: nominal only).")
+@_plant_and_gains[0]
+@_overwrite
+def experiment_plan(out: Path, check_plants: int, params_file, overwrite: bool) -> None:
+    """Write the identification experiments (docs/identification.md): scenario files that
+    `dtaas run FILE` plays as they are, and the same commands as CSVs for a PLC; each is
+    run on the --params plant and on drawn plants to check that the rods stay in stroke."""
+    from .experiment import text_table
+    from .identify.plan import (command_csv, experiments, scenario_text, stroke_check,
+                                validation_experiment)
+    from .robustness import draw_plants
+    prior = load_params(params_file)
+    folder = OutputFolder(out, overwrite)
+    exps = experiments(prior) + [validation_experiment(prior)]
+    with folder as stage:
+        files = []
+        for e in exps:
+            (stage / f"{e.name}.toml").write_text(scenario_text(e), encoding="utf-8")
+            (stage / f"{e.name}-commands.csv").write_text(
+                command_csv(e, prior.simulation.sample_time), encoding="utf-8")
+            files.append(stage / f"{e.name}.toml")
+        plants = [prior] + draw_plants(prior, check_plants, 0)
+        _progress(f"running {len(files)} plan files on {len(plants)} plants ...")
+        rows = stroke_check(files, plants, _RunCounter("runs"))
+    click.echo(text_table(["file", "duration [s]", "lowest rod [m]", "highest rod [m]",
+                           "plants with a segment ended early"],
+                          [[r["file"], f"{e.duration:g}", f"{r['lowest']:.3f}",
+                            f"{r['highest']:.3f}", f"{r['ended_early']}/{len(plants)}"]
+                           for r, e in zip(rows, exps)]))
+    click.echo(f"(stroke 0 .. {prior.cylinder.stroke:g} m; a segment ends early where its "
+               f"safe stroke is left, and the hold controller takes the rod back)")
+    click.echo(f"wrote {len(exps)} scenario files and their -commands.csv to {out}; "
+               f"'validation' is a log to hold back from the fit")
+
+
+def _read_logs(paths) -> list:
+    from .identify.shooting import LOCAL_SAMPLES
+    from .logs import read_log
+    logs = [read_log(p) for p in paths]
+    for log in logs:
+        if len(log.t) < 10 * LOCAL_SAMPLES:
+            raise InputError(f"{log.source}: {len(log.t)} samples are too few to identify "
+                             f"or replay from; need at least {10 * LOCAL_SAMPLES}")
+    return logs
+
+
+FIT_NOT_CONVERGED = 4   # exit code: fit.toml and fit-report.md written, but the fit did not
+                        # converge (residuals far above the sensor noise): not to be used
+
+
+@cli.command()
+@click.argument("logs", nargs=-1, required=True,
+                type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="Parameter file to write (fit-report.md and figures go beside it).")
+@click.option("--params", "params_file", type=click.Path(dir_okay=False, path_type=Path),
+              default=None, help="Prior plant: the start of the fit and the values not fitted.")
+@click.option("--overwrite", is_flag=True, help="Replace the --out file and report if they exist.")
+def identify(logs, out: Path, params_file, overwrite: bool) -> int:
+    """Fit the plant parameters to rig logs (docs/identification.md) and write them as a
+    --params file with their standard errors, plus fit-report.md with figures. Exit code 4:
+    written, but the fit did not converge (its residuals stay far above the sensor noise)."""
+    import os
+
+    from .identify.fit import identify as fit_logs
+    from .identify.report import params_text, write_fit_report
+    report = out.parent / "fit-report.md"
+    for target in (out, report):
+        if target.exists() and not overwrite:
+            raise InputError(f"--out {out}: {target} exists; choose another file or pass "
+                             f"--overwrite")
+    if not out.parent.is_dir() or not os.access(out.parent, os.W_OK):
+        raise InputError(f"--out {out}: the folder {out.parent} does not exist or is not "
+                         f"writable")
+    prior = load_params(params_file)
+    rigs = _read_logs(logs)
+    command = " ".join(["dtaas identify", *map(str, logs),
+                        f"--params {params_file}" if params_file else "", f"--out {out}"])
+    fit = fit_logs(rigs, prior, progress=_progress)
+    out.write_text(params_text(fit, prior, command.replace("  ", " ")), encoding="utf-8")
+    names = [p.name for p in logs]            # logs/<run>/log.csv: name them by their folder
+    if len(set(names)) < len(names):
+        names = [f"{p.parent.name}/{p.name}" for p in logs]
+    if len(set(names)) < len(names):
+        names = [p.as_posix() for p in logs]
+    written = write_fit_report(out.parent, fit, prior, rigs, names, out.name,
+                               command.replace("  ", " "))
+    load_params(out)
+    for e in fit.estimates:
+        shown = f"{e.value:.6g} +/- {e.std_error:.2g} {e.unit}" if e.fitted else \
+            f"not identifiable ({e.reason}); prior {e.value:.6g} {e.unit} kept"
+        click.echo(f"{e.name:28s} {shown}")
+    click.echo(f"wrote {out}, {', '.join(written)} to {out.parent} ({fit.seconds:.0f} s)")
+    if fit.converged:
+        return 0
+    banner = "!" * 78
+    click.echo(f"\n{banner}\nWARNING: {fit.warning()}.\n{banner}")
+    _progress(f"dtaas: the fit did not converge (residual RMS {fit.rms:.3g} noise levels); "
+              f"{out} is written but not to be used; exit code {FIT_NOT_CONVERGED}")
+    return FIT_NOT_CONVERGED
+
+
+@cli.command()
+@click.argument("log", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True,
+              help="Output folder.")
+@click.option("--interval", type=click.FloatRange(0.1, 1e6), default=2.0, show_default=True,
+              help="Re-initialise the model from the measured state at the first steady state "
+                   "after every this many seconds [s].")
+@_plant_and_gains[0]
+@_overwrite
+def replay(log: Path, out: Path, interval: float, params_file, overwrite: bool) -> None:
+    """Drive the model (--params, e.g. an identified file) with a log's commands: NRMSE per
+    channel and figures of measured against simulated signals (docs/identification.md)."""
+    import json
+
+    from .experiment import text_table
+    from .identify.replay import comparison_figure, nrmse_rows, replay as run_replay
+    from .plotting import save
+    params = load_params(params_file)
+    rig = _read_logs([log])[0]
+    folder = OutputFolder(out, overwrite)
+    rp = run_replay(rig, params, interval)
+    how = (f"the model ({params_file or 'nominal'}) driven by the logged commands, "
+           f"re-initialised from the measured state {len(rp.windows.start)} times (at the first "
+           f"steady state after every {interval:g} s); NRMSE = RMSE / range of the measured "
+           f"signal")
+    with folder as stage:
+        (stage / "replay.json").write_text(json.dumps(
+            {"log": str(log), "params": str(params_file or "nominal"), "interval_s": interval,
+             "reinitialised_at_s": [float(rig.t[s]) for s in rp.windows.start],
+             "nrmse": rp.nrmse, "method": how}, indent=2) + "\n", encoding="utf-8")
+        save(comparison_figure(rig.t, rp.simulated, rp.measured, rp.windows.start,
+                               f"{log.name}: {params_file or 'nominal'} model replayed"),
+             stage / "replay.png")
+    click.echo(how + "\n")
+    click.echo(text_table(["cylinder", "position", "cap pressure", "rod pressure"],
+                          nrmse_rows(rp.nrmse)))
+    click.echo(f"wrote replay.json, replay.png to {out}")
 
 
 def _warnings_as_lines(entry):

@@ -27,7 +27,9 @@ import numpy as np
 from .control.gains import BUILTIN as BUILTIN_GAINS
 from .control.gains import GainSet
 from .errors import InputError
+from .interface import Plant, simulate_with_plant
 from .kinematics import pitch_angle
+from .logs import log_from_result, parquet, write_log, write_parquet
 from .metrics import PRIMARY_KEYS, faults_raised, result_metrics
 from .params import Params, group_classes
 from .plant.layout import CYLINDERS
@@ -47,24 +49,34 @@ TABLE_ROWS = (("mean_abs_error_mm", "mean abs error [mm]"),
 
 
 def run_controllers(scenario: Scenario, controllers=CONTROLLERS, *, params: Params,
-                    gains: GainSet, progress: Callable[[str], None] | None = None
-                    ) -> dict[str, Result]:
-    """Run each controller on the same scenario, plant and noise (common random numbers)."""
+                    gains: GainSet, design_params: Params | None = None,
+                    progress: Callable[[str], None] | None = None,
+                    plant: Plant | None = None) -> dict[str, Result]:
+    """Run each controller on the same scenario, plant and noise (common random numbers);
+    ``design_params`` is what the controllers believe (default: the plant ``params``);
+    ``plant``: another plant, run by :func:`dtaas.interface.simulate_with_plant`."""
     out = {}
     for c in controllers:
         if progress:
             progress(f"running {c} on {scenario.name} ({scenario.duration:g} s simulated)")
-        out[c] = simulate(scenario, c, params=params, gains=gains)
+        out[c] = (simulate(scenario, c, params=params, gains=gains, design_params=design_params)
+                  if plant is None else
+                  simulate_with_plant(plant, scenario, c, params=params, gains=gains,
+                                      design_params=design_params))
     return out
 
 
 @dataclass(frozen=True)
 class Inputs:
     """The files behind a run as the user named them: a scenario name or file, a ``--params``
-    file and a gain set name or file; None: none (``params_file``) or not known."""
+    file, a gain set name or file and a ``--design-params`` file; None: none (``params_file``,
+    ``design_file``) or not known. ``plant``: the ``--plant`` FMU and its map (None: the
+    built-in plant)."""
     scenario: str | None = None
     params_file: Path | None = None
     gains: str | None = None
+    design_file: Path | None = None
+    plant: tuple[Path, Path] | None = None
 
 
 def _sha256(read: Callable[[], bytes], what: str) -> str:
@@ -125,8 +137,9 @@ def study_provenance(params: Params, inputs: Inputs, *, scenario: str | None, ga
     """:func:`provenance` of a study on the plant ``params`` (a robustness study's base, the
     plant of ``dtaas margins``); ``scenario`` and ``seed`` None where there is none."""
     unknown = {"builtin": None, "path": None, "sha256": None}
-    params_file = ({"path": None, "sha256": None} if inputs.params_file is None else
-                   user_file(inputs.params_file, "parameter"))
+    params_file, design_file = ({"path": None, "sha256": None} if path is None else
+                                user_file(path, "parameter")
+                                for path in (inputs.params_file, inputs.design_file))
     sim = params.simulation
     return {
         "dtaas_version": version("dtaas"),
@@ -134,6 +147,10 @@ def study_provenance(params: Params, inputs: Inputs, *, scenario: str | None, ga
                      **(scenario_source(inputs.scenario) if inputs.scenario else unknown)},
         "params": {"path": params_file["path"], "sha256": params_file["sha256"],
                    "overrides": parameter_overrides(params)},
+        "design_params": design_file,
+        "plant": None if inputs.plant is None else {
+            "fmu": user_file(inputs.plant[0], "plant FMU"),
+            "map": user_file(inputs.plant[1], "plant map")},
         "gains": {"name": gains, **(gains_source(inputs.gains) if inputs.gains else unknown)},
         "seed": seed,
         "simulation": {"integrator": sim.integrator, "rtol": sim.rtol, "substeps": sim.substeps,
@@ -154,7 +171,10 @@ def describe_inputs(prov: dict) -> str:
     path = prov["params"]["path"]
     plant = (f", params '{path}'" if path is not None else
              ", parameters changed from nominal" if prov["params"]["overrides"] else "")
-    return f"gains '{prov['gains']['name']}'{plant}"
+    design = prov["design_params"]["path"]
+    believed = f", design model '{design}'" if design is not None else ""
+    fmu = f", plant FMU '{prov['plant']['fmu']['path']}'" if prov.get("plant") else ""
+    return f"gains '{prov['gains']['name']}'{plant}{believed}{fmu}"
 
 
 def metrics_document(scenario: Scenario, results: dict[str, Result],
@@ -362,11 +382,7 @@ def check_trajectory_format(fmt: str) -> None:
     if fmt not in TRAJECTORY_FORMATS:
         raise InputError(f"--format {fmt!r}: allowed: {', '.join(TRAJECTORY_FORMATS)}")
     if fmt == "parquet":
-        try:
-            import pyarrow.parquet  # noqa: F401
-        except ImportError:
-            raise InputError("--format parquet needs pyarrow: pip install 'dtaas[parquet]'"
-                             ) from None
+        parquet("--format parquet")
 
 
 def write_trajectories(folder: Path, results: dict[str, Result], fmt: str = "csv") -> str:
@@ -376,22 +392,25 @@ def write_trajectories(folder: Path, results: dict[str, Result], fmt: str = "csv
     file name."""
     cols, data = trajectories_table(results)
     if fmt == "parquet":
-        import pyarrow as pa
-        import pyarrow.parquet as pq
         name = "trajectories.parquet"
-        pq.write_table(pa.table({c: data[:, j] for j, c in enumerate(cols)}), folder / name,
-                       compression="zstd", compression_level=9, use_dictionary=False,
-                       use_byte_stream_split=True)
+        write_parquet(folder / name, {c: data[:, j] for j, c in enumerate(cols)})
         return name
     np.savetxt(folder / "trajectories.csv", data, delimiter=",", header=",".join(cols),
                comments="", fmt="%.10g")
     return "trajectories.csv"
 
 
+def log_names(results: dict[str, Result], fmt: str = "csv") -> dict[str, str]:
+    """The rig-log file of each controller's run: ``log.<fmt>`` for a single run (``dtaas
+    run``), ``log-<controller>.<fmt>`` for several (``dtaas compare``)."""
+    return {c: f"log.{fmt}" if len(results) == 1 else f"log-{c}.{fmt}" for c in results}
+
+
 def write_scenario_files(folder: Path, scenario: Scenario, results: dict[str, Result],
-                         doc: dict, fmt: str = "csv") -> list[str]:
-    """metrics.json, the trajectories (``fmt``: csv or parquet) and the figures of one
-    scenario into ``folder``."""
+                         doc: dict, fmt: str = "csv", logs: bool = False) -> list[str]:
+    """metrics.json, the trajectories (``fmt``: csv or parquet), with ``logs`` each run as a
+    rig log (:func:`log_names`, docs/logs.md) and the figures of one scenario into
+    ``folder``."""
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "metrics.json").write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n",
                                          encoding="utf-8")
@@ -406,6 +425,10 @@ def write_scenario_files(folder: Path, scenario: Scenario, results: dict[str, Re
         shown = results.get("asmc", next(iter(results.values())))
         save(disturbance_figure(shown, inputs), folder / "disturbance.png")
         written.append("disturbance.png")
+    if logs:
+        for c, name in log_names(results, fmt).items():
+            write_log(folder / name, log_from_result(results[c]))
+            written.append(name)
     return written
 
 

@@ -38,7 +38,8 @@ from typing import Any
 
 import control
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.extending import intrinsic
 from scipy.optimize import brentq
 
 from .control.common import dead_zone_inverse
@@ -302,34 +303,78 @@ def sliding_speed_law(controller: str, values: dict[str, Any], ts: float,
     one Gaussian node at its centre (``h = 1``), ``F = gamma Ts / (z - (1 - sigma Ts))``
     (the weight update ``W += Ts (gamma s h - sigma W)``; 0 with ``observer = false``)."""
     k1 = values["k1"]
+    observed = controller == "asmc" and values.get("observer", True)
+    observer, outer = _slope_free_parts(k1, values["gamma"] if observed else None,
+                                        values["sigma"] if observed else None, ts)
     inner = control.tf([surface_slope], [1.0], ts)
-    if controller == "asmc" and values.get("observer", True):
-        inner = inner + control.tf([values["gamma"] * ts], [1.0, -(1.0 - values["sigma"] * ts)],
-                                   ts)
-    return k1 + inner * (1 + k1 * _integral(ts))
+    if observer is not None:
+        inner = inner + observer
+    return k1 + inner * outer
+
+
+@functools.lru_cache(maxsize=64)
+def _slope_free_parts(k1: float, gamma: float | None, sigma: float | None, ts: float
+                      ) -> tuple[control.TransferFunction | None, control.TransferFunction]:
+    """The parts of :func:`sliding_speed_law` that do not depend on the slope ``K``, built once
+    for all the slopes of a law: the observer ``F`` (``None`` without one; ``gamma``
+    [1/s^2], ``sigma`` [1/s]) and ``1 + k1 I`` (``k1`` [1/s])."""
+    observer = (None if gamma is None else
+                control.tf([gamma * ts], [1.0, -(1.0 - sigma * ts)], ts))
+    return observer, 1 + k1 * _integral(ts)
+
+
+def adrc_speed_law(values: dict[str, Any], ts: float) -> control.TransferFunction:
+    """``-d v_d / d x`` [1/s] of the ADRC (:mod:`dtaas.control.adrc`): its observer and law
+    as one linear system from the measured position to the demanded speed, in the observer
+    states after their update ``a = z1``, ``b = z2`` and the previous demanded speed ``v``
+    (which the observer is fed, the design gain cancelling in the linearisation)::
+
+        a_k = (1 - Ts l1) a + Ts b + Ts v + Ts l1 x_k      (l1 = 2 omega_o)
+        b_k = -Ts l2 a + b + Ts l2 x_k                     (l2 = omega_o^2)
+        v_k = -omega_c a_k - b_k
+    """
+    wc, wo = values["omega_c"], values["omega_o"]
+    l1, l2 = 2.0 * wo, wo * wo
+    a = np.array([[1.0 - ts * l1, ts, ts], [-ts * l2, 1.0, 0.0], [0.0, 0.0, 0.0]])
+    b = np.array([[ts * l1], [ts * l2], [0.0]])
+    a[2] = -wc * a[0] - a[1]                      # v_k in the previous states ...
+    b[2] = -wc * b[0] - b[1]                      # ... and the new measurement
+    return -control.tf(control.ss(a, b, a[2:3], b[2:3], ts))
 
 
 def _key(values: dict[str, Any]) -> tuple:
     return tuple(sorted((k, v) for k, v in values.items()))
 
 
+def _pressure_path(controller: str, pressure_filter: float | None, ts: float
+                   ) -> control.TransferFunction:
+    """The law's pressure filter ``F``: first order of time constant ``pressure_filter`` [s]
+    with unit gain (SMC, ASMC); 0 for the PID, which has no pressure input."""
+    if controller == "pid":
+        return control.tf([0.0], [1.0], ts)
+    return _first_order_filter(pressure_filter, ts)
+
+
 @functools.lru_cache(maxsize=256)
 def _law_parts(controller: str, key: tuple, ts: float, surface_slope: float | None
                ) -> tuple[control.TransferFunction, control.TransferFunction]:
     """``(S, F)``: the law's path from the position (PID: ``kp + ki I + kd D`` [V/m]; SMC and
-    ASMC: :func:`sliding_speed_law` [1/s]) and the pressure filter (first order, unit gain)."""
+    ASMC: :func:`sliding_speed_law` [1/s]) and the pressure filter (:func:`_pressure_path`)."""
     values = dict(key)
     if controller == "pid":
         kp, ki, kd = (values["kp"] * 1e3, values["ki"] * 1e3, values["kd"] * 1e3)   # SI
         a = ts / (values["derivative_filter"] + ts)
         deriv = control.tf([a / ts, -a / ts], [1.0, -(1.0 - a)], ts)
-        return kp + ki * _integral(ts) + kd * deriv, control.tf([0.0], [1.0], ts)
+        return kp + ki * _integral(ts) + kd * deriv, _pressure_path(controller, None, ts)
+    if controller == "adrc":
+        return (adrc_speed_law(values, ts),
+                _pressure_path(controller, values["pressure_filter"], ts))
     if controller not in ("smc", "asmc"):
-        raise InputError(f"unknown controller {controller!r}; allowed: pid, smc, asmc")
+        raise InputError(f"unknown controller {controller!r}; allowed: pid, smc, asmc, adrc")
     if surface_slope is None:
         surface_slope = reaching_law(controller, values)[1](values["phi"])
     return (sliding_speed_law(controller, values, ts, surface_slope),
-            _first_order_filter(values["pressure_filter"], ts))
+            _pressure_path(controller, values["pressure_filter"], ts))
 
 
 def law_coefficients(controller: str, values: dict[str, Any], params: Params,
@@ -360,7 +405,7 @@ def law_coefficients(controller: str, values: dict[str, Any], params: Params,
     dg2 = (full_opening_speed(p1, p2 + step, extend, d)
            - full_opening_speed(p1, p2 - step, extend, d)) / (2 * step)
     leak = design.cylinder.internal_leakage / design.cylinder.area_cap
-    gain = (composite_gain if controller == "asmc" else 1.0) * slope / (
+    gain = (composite_gain if controller in ("asmc", "adrc") else 1.0) * slope / (
         design.valve.slope_upper if extend else design.valve.slope_lower)
     return -gain / g0, gain / g0 * (leak - xv_d * dg1), gain / g0 * (-leak - xv_d * dg2)
 
@@ -431,27 +476,74 @@ def _wrap180(deg):
     return (np.asarray(deg) + 180.0) % 360.0 - 180.0
 
 
+_DEGREES = 180.0 / math.pi      # what np.degrees multiplies by
+_LN10 = math.log(10.0)          # |L| in dB = 20 ln|L| / ln 10
+
+
+@njit(cache=True, error_model="numpy")
+def _sign(x):
+    """``np.sign`` of a float (NaN stays NaN)."""
+    if x > 0.0:
+        return 1.0
+    if x < 0.0:
+        return -1.0
+    return x * 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def _crossings(lm, angle):
+    """The crossings :func:`margins_from_response` reads, from ``lm = ln|L|`` and the
+    wrapped phase ``angle`` [rad] on the grid (compiled; the same operations in the same
+    order as ``np.unwrap``, ``np.degrees`` and the array expressions they replace, so the
+    result is the same bit for bit).
+
+    Returns ``(i_gc, f_gc, pm_deg, gm_db, i_pc, f_pc)``: the first gain crossover between
+    grid points ``i_gc`` and ``i_gc + 1`` at fraction ``f_gc`` (``i_gc = -1``: none) with the
+    phase there plus 180 deg, not yet wrapped; the smallest distance [dB] of ``|L|`` from 1 over
+    every phase crossover, between ``i_pc`` and ``i_pc + 1`` at ``f_pc`` (``inf``, -1: none).
+    """
+    n = lm.shape[0]
+    ph = np.empty(n)                                   # unwrapped phase [deg]
+    ph[0] = angle[0] * _DEGREES
+    correction = 0.0
+    for k in range(n - 1):
+        dd = angle[k + 1] - angle[k]
+        # a float % as Python's and NumPy's: fmod, moved to the sign of the divisor
+        ddmod = (dd - (-math.pi)) % (2.0 * math.pi) + (-math.pi)
+        if ddmod == -math.pi and dd > 0.0:
+            ddmod = math.pi
+        fix = 0.0 if abs(dd) < math.pi else ddmod - dd
+        correction = fix if k == 0 else correction + fix
+        ph[k + 1] = (angle[k + 1] + correction) * _DEGREES
+    i_gc, f_gc, pm_deg = -1, math.nan, math.nan
+    for i in range(n - 1):
+        if _sign(lm[i]) != _sign(lm[i + 1]):
+            f_gc = lm[i] / (lm[i] - lm[i + 1])
+            i_gc, pm_deg = i, ph[i] + f_gc * (ph[i + 1] - ph[i]) + 180.0
+            break
+    gm, i_pc, f_pc = math.inf, -1, math.nan
+    for i in range(n - 1):
+        q0, q1 = (ph[i] + 180.0) / 360.0, (ph[i + 1] + 180.0) / 360.0
+        k0, k1 = np.floor(q0), np.floor(q1)             # floats, as NumPy's (NaN stays)
+        if k0 != k1:
+            f = ((k1 if k1 > k0 else k0) - q0) / (q1 - q0)
+            db = abs(lm[i] + f * (lm[i + 1] - lm[i])) * 20.0 / _LN10
+            if db < gm:
+                gm, i_pc, f_pc = db, i, f
+    return i_gc, f_gc, pm_deg, gm, i_pc, f_pc
+
+
 def margins_from_response(response: np.ndarray, omega: np.ndarray) -> tuple[float, ...]:
     """``(pm_deg, gm_db, w_gc, w_pc)`` of a loop's frequency response ``L(exp(j w Ts))`` on
     the grid ``omega`` [rad/s]: crossings located between grid points by interpolation in
     log frequency (phase unwrapped along the grid), as :class:`LoopMargins` defines them."""
     lm = np.log(np.abs(response))
-    ph = np.degrees(np.unwrap(np.angle(response)))
+    i_gc, f_gc, pm_deg, gm, i_pc, f_pc = _crossings(lm, np.angle(response))
     pm, w_gc = math.inf, math.nan
-    crossings = np.nonzero(np.sign(lm[:-1]) != np.sign(lm[1:]))[0]
-    if crossings.size:
-        i = crossings[0]
-        f = lm[i] / (lm[i] - lm[i + 1])
-        pm = float(_wrap180(ph[i] + f * (ph[i + 1] - ph[i]) + 180.0))
-        w_gc = float(omega[i] * (omega[i + 1] / omega[i]) ** f)
-    q = (ph + 180.0) / 360.0
-    gm, w_pc = math.inf, math.nan
-    for i in np.nonzero(np.floor(q[:-1]) != np.floor(q[1:]))[0]:
-        k = max(np.floor(q[i]), np.floor(q[i + 1]))
-        f = (k - q[i]) / (q[i + 1] - q[i])
-        db = abs(float(lm[i] + f * (lm[i + 1] - lm[i]))) * 20.0 / math.log(10.0)
-        if db < gm:
-            gm, w_pc = db, float(omega[i] * (omega[i + 1] / omega[i]) ** f)
+    if i_gc >= 0:
+        pm = float(_wrap180(pm_deg))
+        w_gc = float(omega[i_gc] * (omega[i_gc + 1] / omega[i_gc]) ** f_gc)
+    w_pc = math.nan if i_pc < 0 else float(omega[i_pc] * (omega[i_pc + 1] / omega[i_pc]) ** f_pc)
     last = response[-1]                 # at Nyquist a real negative L is a phase crossover
     if abs(last.imag) <= 1e-9 * abs(last) and last.real < 0.0:
         db = abs(20.0 * math.log10(-last.real))
@@ -475,65 +567,175 @@ def _response(abcd: tuple[np.ndarray, ...], z: np.ndarray) -> np.ndarray:
     return c @ np.linalg.solve(m, np.broadcast_to(b, (len(z),) + b.shape)) + d
 
 
+@functools.lru_cache(maxsize=8)
+def _frequency_points(ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`frequency_grid` [rad/s] and its points ``z = exp(j w Ts)`` on the unit circle,
+    computed once per sample time ``ts`` [s] (read-only: every cached response shares them)."""
+    omega = frequency_grid(ts)
+    z = np.exp(1j * omega * ts)
+    omega.flags.writeable = z.flags.writeable = False
+    return omega, z
+
+
 @functools.lru_cache(maxsize=32)
 def _plant_data(params: Params, op: OperatingPoint) -> tuple:
     """The sampled plant's matrices and its frequency response on :func:`frequency_grid`."""
     abcd = _state_space(sampled_plant(params, op))
-    omega = frequency_grid(params.simulation.sample_time)
-    z = np.exp(1j * omega * params.simulation.sample_time)
+    omega, z = _frequency_points(params.simulation.sample_time)
     return abcd, omega, z, _response(abcd, z)
 
 
+def _system_data(sys: control.TransferFunction, ts: float) -> tuple:
+    """State-space matrices of a SISO law part and its response on :func:`_frequency_points`
+    (shape (len(grid),))."""
+    abcd = _state_space(sys)
+    return abcd, _response(abcd, _frequency_points(ts)[1])[:, 0, 0]
+
+
+@functools.lru_cache(maxsize=16)
+def _filter_data(controller: str, pressure_filter: float | None, ts: float) -> tuple:
+    """:func:`_system_data` of :func:`_pressure_path`: keyed on the filter alone, so every
+    candidate of a tuning with the same (fixed) ``pressure_filter`` [s] shares it."""
+    return _system_data(_pressure_path(controller, pressure_filter, ts), ts)
+
+
 @functools.lru_cache(maxsize=256)
-def _law_data(controller: str, key: tuple, ts: float, surface_slope: float | None,
-              z: tuple) -> tuple:
-    """State-space matrices and responses on ``z`` of :func:`_law_parts`."""
-    zz = np.array(z)
-    parts = [_state_space(p) for p in _law_parts(controller, key, ts, surface_slope)]
-    return parts, [_response(p, zz)[:, 0, 0] for p in parts]
+def _law_data(controller: str, key: tuple, ts: float, surface_slope: float | None) -> tuple:
+    """State-space matrices and responses on :func:`_frequency_points` of :func:`_law_parts`:
+    ``((S_abcd, F_abcd), (S(z), F(z)))``."""
+    s_abcd, s_z = _system_data(_law_parts(controller, key, ts, surface_slope)[0], ts)
+    f_abcd, f_z = _filter_data(controller, dict(key).get("pressure_filter"), ts)
+    return (s_abcd, f_abcd), (s_z, f_z)
+
+
+@intrinsic
+def _fma(typingctx, a, b, c):
+    """``a * b + c`` rounded once (LLVM's ``fma``)."""
+    def codegen(context, builder, signature, args):
+        return builder.fma(*args)
+    return types.float64(types.float64, types.float64, types.float64), codegen
+
+
+@njit(cache=True, error_model="numpy")
+def _cmul(a, b):
+    """``a * b`` rounded as NumPy's complex multiply rounds it (with fused multiply-adds:
+    NumPy's SIMD loop), so the compiled loop response equals the array expression bit for
+    bit."""
+    return complex(_fma(a.real, b.real, -(a.imag * b.imag)),
+                   _fma(a.real, b.imag, a.imag * b.real))
+
+
+@njit(cache=True, error_model="numpy")
+def _cdiv(a, b):
+    """``a / b`` rounded as NumPy's complex divide rounds it (Smith's method, multiplying by
+    the reciprocal of the scaled denominator)."""
+    if abs(b.real) >= abs(b.imag):
+        rat = b.imag / b.real
+        scl = 1.0 / (b.real + b.imag * rat)
+        return complex((a.real + a.imag * rat) * scl, (a.imag - a.real * rat) * scl)
+    rat = b.real / b.imag
+    scl = 1.0 / (b.imag + b.real * rat)
+    return complex((a.real * rat + a.imag) * scl, (a.imag * rat - a.real) * scl)
+
+
+@njit(cache=True, error_model="numpy")
+def _loop_response(pz, i, coef, s_z, f_z):
+    """``L(z) = -K_i P_i`` of cylinder ``i``'s loop with the other loop closed, at every
+    frequency of the grid (compiled: the tuning evaluates thousands of loops).
+
+    ``pz`` (len(grid), 6, 2): the sampled plant's response from the spool commands to
+    ``x, p1, p2`` of each cylinder [m, Pa per unit opening]; ``coef`` (2, 3): each cylinder's
+    :func:`law_coefficients`; ``s_z``, ``f_z``: the responses of the law's position path and
+    pressure filter. Law of cylinder ``c``: ``K_c = coef[c] * (S, F, F)``. The other cylinder
+    ``j``'s outputs with its loop closed: ``y_j = (I - a K_j)^-1 c`` with ``a = P[j, j]``,
+    ``c = P[j, i]`` (Sherman-Morrison, ``K_j`` a rank-one loop); cylinder ``i``'s:
+    ``y_i = P[i, i] + P[i, j] K_j y_j``. Every product, quotient and sum in the order and
+    rounding of NumPy's array expression of the same formulas (:func:`_cmul`, :func:`_cdiv`).
+    """
+    j = 1 - i
+    out = np.empty(pz.shape[0], dtype=np.complex128)
+    ki = np.empty(3, dtype=np.complex128)
+    kj = np.empty(3, dtype=np.complex128)
+    y_j = np.empty(3, dtype=np.complex128)
+    for k in range(pz.shape[0]):
+        for r in range(3):
+            part = s_z[k] if r == 0 else f_z[k]
+            ki[r] = _cmul(complex(coef[i, r], 0.0), part)
+            kj[r] = _cmul(complex(coef[j, r], 0.0), part)
+        num = (_cmul(kj[0], pz[k, 3 * j, i]) + _cmul(kj[1], pz[k, 3 * j + 1, i])
+               + _cmul(kj[2], pz[k, 3 * j + 2, i]))
+        den = (_cmul(kj[0], pz[k, 3 * j, j]) + _cmul(kj[1], pz[k, 3 * j + 1, j])
+               + _cmul(kj[2], pz[k, 3 * j + 2, j]))
+        q = _cdiv(num, complex(1.0 - den.real, 0.0 - den.imag))
+        for r in range(3):
+            y_j[r] = pz[k, 3 * j + r, i] + _cmul(pz[k, 3 * j + r, j], q)
+        back = _cmul(kj[0], y_j[0]) + _cmul(kj[1], y_j[1]) + _cmul(kj[2], y_j[2])
+        total = _cmul(ki[0], pz[k, 3 * i, i] + _cmul(pz[k, 3 * i, j], back))
+        for r in range(1, 3):
+            total += _cmul(ki[r], pz[k, 3 * i + r, i] + _cmul(pz[k, 3 * i + r, j], back))
+        out[k] = complex(-total.real, -total.imag)
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def _close_block(a_cl, o, ap_n, bp, cp, cyl, r, ak, bk, ck, dk, scale):
+    """Write law block ``r`` of cylinder ``cyl`` (matrices ``ak .. dk``, output scaled by
+    ``scale``, input ``y = cp[3 cyl + r] x_p``) into the closed-loop matrix ``a_cl`` at state
+    offset ``o``; returns the next offset. Each entry is the one product NumPy's outer
+    products (BLAS ``gemm``) form, added in the same order; ``+ 0.0`` turns a product of
+    ``-0.0`` into ``+0.0`` as ``gemm``'s zeroed accumulator does."""
+    t = scale * dk[0, 0]
+    for a in range(ap_n):
+        bt = t * bp[a, cyl]
+        for b in range(ap_n):
+            a_cl[a, b] += bt * cp[3 * cyl + r, b] + 0.0
+    q = ak.shape[0]
+    for a in range(q):
+        for b in range(q):
+            a_cl[o + a, o + b] = ak[a, b]
+        for b in range(ap_n):
+            a_cl[o + a, b] = bk[a, 0] * cp[3 * cyl + r, b] + 0.0
+    for a in range(ap_n):
+        sb = scale * bp[a, cyl]
+        for b in range(q):
+            a_cl[a, o + b] = sb * ck[0, b] + 0.0
+    return o + q
+
+
+@njit(cache=True, error_model="numpy")
+def _closed_loop_matrix(ap, bp, cp, a_s, b_s, c_s, d_s, a_f, b_f, c_f, d_f, coef):
+    """State matrix of the sampled plant ``(ap, bp, cp)`` with both cylinders' laws closed
+    (compiled). The law of cylinder ``c`` acts on ``y_c = cp[3c:3c+3] x_p`` through its blocks
+    ``(S, F, F)`` scaled by ``coef[c]``:
+    ``x_p' = Ap x_p + Bp_c (C_k x_k + D_k y_c)``, ``x_k' = A_k x_k + B_k y_c``."""
+    n = ap.shape[0]
+    size = n + 2 * (a_s.shape[0] + 2 * a_f.shape[0])
+    a_cl = np.zeros((size, size))
+    a_cl[:n, :n] = ap
+    o = n
+    for cyl in range(2):
+        o = _close_block(a_cl, o, n, bp, cp, cyl, 0, a_s, b_s, c_s, d_s, coef[cyl, 0])
+        for r in (1, 2):
+            o = _close_block(a_cl, o, n, bp, cp, cyl, r, a_f, b_f, c_f, d_f, coef[cyl, r])
+    return a_cl
 
 
 def fast_margins(controller: str, values: dict[str, Any], params: Params, op: OperatingPoint,
                  surface_slope: float | None = None, composite_gain: float = 1.0,
                  design: Params | None = None) -> LoopMargins:
-    """:func:`loop_margins` of :func:`loop_transfer`, computed in NumPy from the cached
-    plant and law responses (about 1 ms instead of 0.1-0.3 s: the tuning evaluates thousands
-    of loops). tests/test_linear.py checks that both agree. ``design``: what the laws believe
-    (default: the plant ``params``)."""
-    (ap, bp, cp, _), omega, z, pz = _plant_data(params, op)
+    """:func:`loop_margins` of :func:`loop_transfer`, computed from the cached plant and law
+    responses with compiled loops (:func:`_loop_response`, :func:`_closed_loop_matrix`; about
+    0.2 ms instead of 0.1-0.3 s: the tuning evaluates thousands of loops).
+    tests/test_linear.py checks that both agree. ``design``: what the laws believe (default:
+    the plant ``params``)."""
+    (ap, bp, cp, _), omega, _, pz = _plant_data(params, op)
     ts = params.simulation.sample_time
-    (s_ss, f_ss), (s_z, f_z) = _law_data(controller, _key(values), ts, surface_slope,
-                                         tuple(z))
-    coef = [law_coefficients(controller, values, params, op, c, composite_gain, design)
-            for c in (0, 1)]
-    i, j = op.cylinder, 1 - op.cylinder
-    ki, kj = (np.stack([coef[c][0] * s_z, coef[c][1] * f_z, coef[c][2] * f_z], axis=1)
-              for c in (i, j))
-    ri, rj = slice(3 * i, 3 * i + 3), slice(3 * j, 3 * j + 3)
-    a = pz[:, rj, j]                                   # y_j per unit of cylinder j's command
-    c = pz[:, rj, i]                                   # y_j per unit of cylinder i's command
-    # the other loop closed: y_j = (I - a kj')^-1 c (Sherman-Morrison, kj a rank-one loop)
-    y_j = c + a * (np.sum(kj * c, axis=1) / (1.0 - np.sum(kj * a, axis=1)))[:, None]
-    y_i = pz[:, ri, i] + pz[:, ri, j] * np.sum(kj * y_j, axis=1)[:, None]
-    pm, gm, w_gc, w_pc = margins_from_response(-np.sum(ki * y_i, axis=1), omega)
-    # closed loop with both laws, the law of cylinder c on y_c = cp[3c:3c+3] x_p:
-    # x_p' = Ap x_p + Bp_c (C_c x_c + D_c y_c),  x_c' = A_c x_c + B_c y_c
-    n = ap.shape[0]
-    blocks = [s_ss, f_ss, f_ss]
-    m = sum(b[0].shape[0] for b in blocks)
-    a_cl = np.zeros((n + 2 * m, n + 2 * m))
-    a_cl[:n, :n] = ap
-    o = n
-    for cyl in (0, 1):
-        sel = cp[3 * cyl:3 * cyl + 3]
-        bcol = bp[:, [cyl]]
-        for r, ((ak, bk, ck, dk), scale) in enumerate(zip(blocks, coef[cyl])):
-            q = ak.shape[0]
-            a_cl[:n, :n] += scale * dk[0, 0] * bcol @ sel[[r]]
-            a_cl[o:o + q, o:o + q] = ak
-            a_cl[o:o + q, :n] = bk @ sel[[r]]
-            a_cl[:n, o:o + q] = scale * bcol @ ck
-            o += q
+    (s_ss, f_ss), (s_z, f_z) = _law_data(controller, _key(values), ts, surface_slope)
+    coef = np.array([law_coefficients(controller, values, params, op, c, composite_gain,
+                                      design) for c in (0, 1)])
+    pm, gm, w_gc, w_pc = margins_from_response(
+        _loop_response(pz, op.cylinder, coef, s_z, f_z), omega)
+    a_cl = _closed_loop_matrix(ap, bp, cp, *s_ss, *f_ss, coef)
     r = float(np.max(np.abs(np.linalg.eigvals(a_cl))))
     return LoopMargins(stable=r < 1.0 - STABILITY_TOLERANCE, phase_margin_deg=pm,
                        gain_margin_db=gm, crossover_rad_s=w_gc, phase_crossover_rad_s=w_pc,

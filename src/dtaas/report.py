@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Callable
 
 from .control.gains import GainSet
+from .errors import InputError
 from .experiment import (CONTROLLERS, FAULT_MEANING, Inputs, OutputFolder, comparison_table,
                          fault_lines, gain_cell, improvement_percent, integrator_text,
                          metrics_document, note_lines, paper_results, ranking_holds,
@@ -47,6 +48,10 @@ def _header(prov: dict) -> list[str]:
                                            f"(SHA-256 `{params['sha256']}`)" if params["path"]
                                            else "")
              + (f", changed from nominal: {changed}" if changed else ", nominal"))
+    design = prov["design_params"]
+    if design["path"] is not None:
+        plant += (f"; the controllers' design model: `{design['path']}` (SHA-256 "
+                  f"`{design['sha256']}`)")
     gains = prov["gains"]
     source = "" if gains["path"] is None else f" from `{gains['path']}`"
     integrator = integrator_text(sim["integrator"], sim["rtol"], sim["substeps"])
@@ -56,31 +61,34 @@ def _header(prov: dict) -> list[str]:
             f"Each scenario's `metrics.json` records its own provenance (docs/outputs.md).", ""]
 
 
-def write_report(out: Path, *, params: Params, gains: GainSet, inputs: Inputs = Inputs(),
-                 overwrite: bool = False, progress: Callable[[str], None] | None = None,
+def write_report(out: Path, *, params: Params, gains: GainSet, design: Params | None = None,
+                 controllers: tuple[str, ...] = CONTROLLERS, inputs: Inputs = Inputs(),
+                 overwrite: bool = False, progress: Callable[[int, int], None] | None = None,
                  fmt: str = "csv") -> tuple[Path, list[str]]:
     """Run all built-in scenarios; write ``out/report.md`` and one folder per scenario.
 
-    ``inputs`` names the parameter file and gain set behind ``params`` and ``gains``. Returns
+    ``controllers`` must hold the paper's three (its tables compare them), and may add others.
+    ``design`` is what the controllers believe (default: the plant ``params``); ``inputs``
+    names the parameter files and gain set behind ``params``, ``design`` and ``gains``.
+    ``progress(done, total)`` is called as each scenario's runs and files are done. Returns
     the report's path and a line per fault raised (see ``experiment.fault_lines``).
     """
+    missing = [c for c in CONTROLLERS if c not in controllers]
+    if missing:
+        raise InputError(f"--controllers: the report compares with the paper, which needs "
+                         f"{', '.join(CONTROLLERS)}; {missing[0]} is missing (others may be "
+                         f"added)")
     folder = OutputFolder(out, overwrite)
     paper = paper_results()
-    runs = []
-    for name in builtin_names():
-        sc = load_scenario(name, params)
-        results = run_controllers(sc, CONTROLLERS, params=params, gains=gains,
-                                  progress=progress)
-        runs.append((sc, results, metrics_document(sc, results,
-                                                   dataclasses.replace(inputs, scenario=name))))
-    faults = []
-    lines = ["# DTAAS controller comparison", "", *_header(runs[0][2]["provenance"]),
-             "Errors e = x - x_ref; metrics over the window of the paper's metric "
-             "(docs/scenarios.md).", "",
-             "The paper's absolute numbers come from its own rig and tuning; the claim under "
-             "test is the ranking ASMC < SMC < PID on the paper's metric.", ""]
+    names = builtin_names()
+    faults, sections, provenance = [], [], None
     with folder as stage:
-        for sc, results, doc in runs:
+        for done, name in enumerate(names, 1):
+            sc = load_scenario(name, params)
+            results = run_controllers(sc, controllers, params=params, gains=gains,
+                                      design_params=design)
+            doc = metrics_document(sc, results, dataclasses.replace(inputs, scenario=name))
+            provenance = provenance or doc["provenance"]
             written = write_scenario_files(stage / sc.name, sc, results, doc, fmt)
             window = sc.paper_window()
             key = PRIMARY_KEYS[window.primary]
@@ -88,22 +96,32 @@ def write_report(out: Path, *, params: Params, gains: GainSet, inputs: Inputs = 
                 f"{cyl}: {'holds' if ranking_holds(doc, cyl) else 'does not hold'}"
                 for cyl in CYLINDERS) if sc.ranked else "not ranked (the scenario checks "
                 "saturation and anti-windup)")
-            lines += [f"## {sc.name} ({sc.paper_figure})", "", sc.description, "",
-                      f"Window `{window.name}` from {min(window.start):g} s to {window.stop:g} s;"
-                      f" paper's metric `{key}`; {holds}.", "",
-                      comparison_table(doc, markdown=True), ""]
+            sections += [f"## {sc.name} ({sc.paper_figure})", "", sc.description, "",
+                         f"Window `{window.name}` from {min(window.start):g} s to "
+                         f"{window.stop:g} s; paper's metric `{key}`; {holds}.", "",
+                         comparison_table(doc, markdown=True), ""]
             raised = fault_lines(doc)
             faults += [f"{sc.name}: {line}" for line in raised]
             if raised:
-                lines += [f"**Faults raised** ({FAULT_MEANING}):", "",
-                          *[f"- {line}" for line in raised], ""]
+                sections += [f"**Faults raised** ({FAULT_MEANING}):", "",
+                             *[f"- {line}" for line in raised], ""]
             rows, used = _paper_rows(sc.name, doc, paper)
             if rows:
-                lines += ["Beside the paper (PID / SMC / ASMC):", "",
-                          "| metric | cylinder | paper | here | paper: ASMC vs PID [% lower] | "
-                          "here: ASMC vs PID [% lower] |", "|---|---|---|---|---|---|", *rows,
-                          "", *[f"- {n}" for n in note_lines(used)], ""]
-            lines += [f"![{sc.name}]({sc.name}/{f})" for f in written if f.endswith(".png")]
-            lines.append("")
+                sections += ["Beside the paper (PID / SMC / ASMC):", "",
+                             "| metric | cylinder | paper | here | paper: ASMC vs PID "
+                             "[% lower] | here: ASMC vs PID [% lower] |",
+                             "|---|---|---|---|---|---|", *rows,
+                             "", *[f"- {n}" for n in note_lines(used)], ""]
+            sections += [f"![{sc.name}]({sc.name}/{f})" for f in written
+                         if f.endswith(".png")]
+            sections.append("")
+            if progress:
+                progress(done, len(names))
+        lines = ["# DTAAS controller comparison", "", *_header(provenance),
+                 "Errors e = x - x_ref; metrics over the window of the paper's metric "
+                 "(docs/scenarios.md).", "",
+                 "The paper's absolute numbers come from its own rig and tuning; the claim "
+                 "under test is the ranking ASMC < SMC < PID on the paper's metric.", "",
+                 *sections]
         (stage / "report.md").write_text("\n".join(lines), encoding="utf-8")
     return out / "report.md", faults

@@ -1,7 +1,8 @@
 """Monte Carlo robustness study: every controller on the same perturbed plants.
 
 Run ``i`` draws a plant around the base plant from the seed ``(seed, i)``
-(:func:`dtaas.batch.perturbed_params`, ranges :data:`dtaas.batch.PERTURBATIONS`) and gives
+(:func:`dtaas.batch.perturbed_params`, ranges :data:`dtaas.batch.DRAWS`: the model's ranges,
+or heavier and softer plants) and gives
 every controller that plant and the same sensor noise (common random numbers), while the
 controllers keep the base plant as their design model. The study reports, per controller and
 cylinder, how many runs ended in a sustained limit cycle (:mod:`dtaas.limit_cycle`), the
@@ -17,7 +18,7 @@ from typing import Callable
 
 import numpy as np
 
-from .batch import PERTURBATIONS, Job, perturbation_table, perturbed_params, run_batch
+from .batch import Job, perturbation_table, perturbed_params, run_batch
 from .control.gains import GainSet
 from .errors import InputError
 from .experiment import CONTROLLERS
@@ -27,19 +28,21 @@ from .plant.layout import CYLINDERS
 from .scenario import Scenario
 
 
-def draw_plants(base: Params, runs: int, seed: int) -> list[Params]:
-    """The perturbed plants of a study: run ``i`` from the seed ``(seed, i)``."""
+def draw_plants(base: Params, runs: int, seed: int, draw: str = "model") -> list[Params]:
+    """The perturbed plants of a study: run ``i`` from the seed ``(seed, i)``, within the
+    ranges ``draw`` (:data:`dtaas.batch.DRAWS`)."""
     plants = []
     for i in range(runs):
         try:
-            plants.append(perturbed_params(base, np.random.default_rng([seed, i])))
+            plants.append(perturbed_params(base, np.random.default_rng([seed, i]), draw))
         except InputError as err:
             raise InputError(f"robustness plant {i} (seed {seed}): {err}") from None
     return plants
 
 
 def robustness_study(scenario: Scenario, controllers=CONTROLLERS, *, runs: int, seed: int,
-                     gains: GainSet, base: Params, workers: int | None = None,
+                     gains: GainSet, base: Params, design: Params | None = None,
+                     draw: str = "model", workers: int | None = None,
                      scheduler: str | None = None,
                      progress: Callable[[int, int], None] | None = None) -> dict:
     """Run the study; returns ``{"metric", "plants", "ranges", "values", "oscillation",
@@ -49,10 +52,11 @@ def robustness_study(scenario: Scenario, controllers=CONTROLLERS, *, runs: int, 
     run failed), ``oscillation[c][cyl]`` the sustained rod oscillation while holding [mm/s]
     and ``limit_cycles[c][cyl]`` the limit-cycle verdict per run (None: failed or not
     judged); ``ranges`` the drawn ranges around ``base`` (:func:`perturbation_table`);
-    ``summary[c][cyl]`` is :func:`summarise`.
+    ``summary[c][cyl]`` is :func:`summarise`. The controllers believe ``design`` (an
+    identified model, say), or by default ``base``, the plant the draws scatter around.
     """
-    plants = draw_plants(base, runs, seed)
-    jobs = [Job(scenario, c, plants[i], gains, seed + i, base)
+    plants = draw_plants(base, runs, seed, draw)
+    jobs = [Job(scenario, c, plants[i], gains, seed + i, design or base)
             for i in range(runs) for c in controllers]
     out = run_batch(jobs, workers, progress=progress, scheduler=scheduler)
     key = PRIMARY_KEYS[scenario.paper_window().primary]
@@ -69,7 +73,8 @@ def robustness_study(scenario: Scenario, controllers=CONTROLLERS, *, runs: int, 
             oscillation[job.controller][cyl].append(verdict.get("oscillation_mm_s"))
             cycles[job.controller][cyl].append(verdict.get("limit_cycle"))
     return {"scenario": scenario.name, "metric": key, "runs": runs, "seed": seed,
-            "gains": gains.name, "plants": plants, "ranges": perturbation_table(base),
+            "gains": gains.name, "draw": draw, "plants": plants,
+            "ranges": perturbation_table(base, draw),
             "values": values, "oscillation": oscillation, "limit_cycles": cycles,
             "summary": summarise(values, cycles, controllers), "errors": errors}
 
@@ -116,12 +121,13 @@ def runs_table(study: dict) -> tuple[list[str], list[list]]:
     """Columns and rows of runs.csv: the drawn parameters, and per controller and cylinder
     each run's metric, sustained oscillation [mm/s] and limit-cycle verdict (1 or 0)."""
     runs = [(c, cyl) for c in study["values"] for cyl in CYLINDERS]
-    cols = (["run"] + [f"{p.table}.{p.key}" for p in PERTURBATIONS]
+    drawn_keys = [r["parameter"].split(".") for r in study["ranges"]]
+    cols = (["run"] + [r["parameter"] for r in study["ranges"]]
             + [f"{c}_{cyl}_{name}" for c, cyl in runs
                for name in (study["metric"], "oscillation_mm_s", "limit_cycle")])
     rows = []
     for i, plant in enumerate(study["plants"]):
-        drawn = [getattr(getattr(plant, p.table), p.key) for p in PERTURBATIONS]
+        drawn = [getattr(getattr(plant, table), key) for table, key in drawn_keys]
         per_run = []
         for c, cyl in runs:
             cycle = study["limit_cycles"][c][cyl][i]

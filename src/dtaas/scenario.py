@@ -23,6 +23,7 @@ import numpy as np
 
 from .errors import InputError
 from .kinematics import inverse_kinematics
+from .control.layout import KINDS
 from .params import (Params, check_texts, finite_number, plausibility_warning, read_toml, shown,
                      shown_name, unit_hint)
 from .plant.layout import CYLINDERS, DISTURBANCE_CHANNELS, N_DIST
@@ -63,6 +64,28 @@ class Window:
 
 
 @dataclass(frozen=True)
+class OpenLoopSegment:
+    """Valve commands [V] played instead of the controller over [start, stop) [s], per
+    cylinder ``{"shape": "steps" | "linear", "times": [...], "values": [...]}`` (absolute
+    times; before the first time the first value, after the last the last). A cylinder whose
+    measured position leaves ``safe_stroke`` (lo, hi) [m] ends its segment there, and its
+    controller takes it back from a fresh state; a cylinder without commands is held by its
+    controller throughout."""
+    start: float
+    stop: float
+    safe_stroke: tuple[float, float]
+    commands: dict[str, dict[str, Any]]
+
+    def command(self, cylinder: str, t: np.ndarray) -> np.ndarray:
+        """The command [V] of ``cylinder`` at the instants ``t`` [s]."""
+        c = self.commands[cylinder]
+        times, values = np.asarray(c["times"], float), np.asarray(c["values"], float)
+        if c["shape"] == "linear":
+            return np.interp(t, times, values)
+        return values[np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(values) - 1)]
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A validated scenario; ``references(t)`` and ``disturbance_samples(t)`` sample it,
     ``sampled_references(Ts, spacing)`` at the controller's sample instants."""
@@ -76,6 +99,8 @@ class Scenario:
     windows: tuple[Window, ...]
     source: str
     ranked: bool = True        # false: the paper metric is reported, not used to rank
+    controller: str | None = None    # the controller the file asks for (``dtaas run FILE``)
+    open_loop: tuple[OpenLoopSegment, ...] = ()
 
     def sample_times(self, sample_time: float) -> np.ndarray:
         """Controller sample instants ``k Ts`` [s], from an integer counter."""
@@ -113,6 +138,23 @@ class Scenario:
 
     def paper_window(self) -> Window:
         return next(w for w in self.windows if w.paper)
+
+    def open_loop_samples(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The open-loop commands at the sample instants ``t``: ``segment`` (N, 2) int, the
+        1-based segment playing each cylinder's command (0: its controller acts), ``command``
+        (N, 2) [V] and ``safe_stroke`` (S, 2) [m] per segment. Zero-length arrays when the
+        scenario has no open-loop segment."""
+        if not self.open_loop:
+            return np.zeros((0, 2), np.int64), np.zeros((0, 2)), np.zeros((0, 2))
+        segment = np.zeros((len(t), 2), np.int64)
+        command = np.zeros((len(t), 2))
+        for j, seg in enumerate(self.open_loop):
+            on = (t >= seg.start) & (t < seg.stop)
+            for i, cyl in enumerate(CYLINDERS):
+                if cyl in seg.commands:
+                    segment[on, i] = j + 1
+                    command[on, i] = seg.command(cyl, t[on])
+        return segment, command, np.array([seg.safe_stroke for seg in self.open_loop])
 
 
 def _sample_count(duration: float, sample_time: float) -> int:
@@ -390,7 +432,7 @@ def _per_cylinder(where: str, key: str, value: Any, **kw) -> tuple[float, float]
 
 def _parse(data: dict[str, Any], where: str, params: Params) -> Scenario:
     _keys(where, "scenario", data, {"name", "duration", "reference", "window"},
-          {"description", "paper_figure", "disturbance", "ranked"})
+          {"description", "paper_figure", "disturbance", "ranked", "controller", "open_loop"})
     name = data["name"]
     if not isinstance(name, str) or not name:
         raise InputError(f"{where}: name = {shown(name)} is not allowed; expected a non-empty "
@@ -483,13 +525,72 @@ def _parse(data: dict[str, Any], where: str, params: Params) -> Scenario:
     if not isinstance(ranked, bool):
         raise InputError(f"{where}: ranked = {shown(ranked)} is not allowed; expected true or "
                          f"false")
+    controller = data.get("controller")
+    if controller is not None and controller not in KINDS:
+        raise InputError(f"{where}: controller = {shown(controller)} is not allowed; expected "
+                         f"one of {', '.join(KINDS)}")
     sc = Scenario(name=name, description=str(data.get("description", "")),
                   paper_figure=str(data.get("paper_figure", "")), duration=duration,
                   frame=frame, profiles=profiles, disturbances=tuple(disturbances),
-                  windows=tuple(windows), source=where, ranked=ranked)
+                  windows=tuple(windows), source=where, ranked=ranked, controller=controller,
+                  open_loop=_parse_open_loop(where, data.get("open_loop", []), duration,
+                                             params))
     _warn_implausible(sc, where, params)
     _check_stroke(sc, where, params)
     return sc
+
+
+_COMMAND_SHAPES = ("steps", "linear")
+
+
+def _parse_open_loop(where: str, raw: Any, duration: float,
+                     params: Params) -> tuple[OpenLoopSegment, ...]:
+    """The ``[[open_loop]]`` segments: ordered, not overlapping, inside the run; commands
+    within the valve's command range, safe strokes inside the stroke."""
+    if not isinstance(raw, list):
+        raise InputError(f"{where}: open_loop must be a list of [[open_loop]] tables")
+    limit, stroke = params.valve.command_limit, params.cylinder.stroke
+    segments: list[OpenLoopSegment] = []
+    for j, seg in enumerate(raw):
+        key = f"open_loop[{j}]"
+        seg = _table(where, key, seg)
+        _keys(where, key, seg, {"start", "stop", "safe_stroke"}, set(CYLINDERS))
+        start = _num(where, f"{key}.start", seg["start"], nonneg=True)
+        stop = _num(where, f"{key}.stop", seg["stop"], positive=True)
+        if not start < stop <= duration + 1e-9:
+            raise InputError(f"{where}: {key} must satisfy start < stop <= duration, got "
+                             f"start {start:g} s, stop {stop:g} s, duration {duration:g} s")
+        if segments and start < segments[-1].stop:
+            raise InputError(f"{where}: {key}.start = {start:g} s is before the previous "
+                             f"segment's stop {segments[-1].stop:g} s; segments must be in order "
+                             f"and not overlap")
+        safe = seg["safe_stroke"]
+        if not (isinstance(safe, list) and len(safe) == 2):
+            raise InputError(f"{where}: {key}.safe_stroke must be [lowest, highest] in m")
+        lo, hi = (_num(where, f"{key}.safe_stroke", v) for v in safe)
+        if not 0.0 <= lo < hi <= stroke:
+            raise InputError(f"{where}: {key}.safe_stroke = [{lo:g}, {hi:g}] m is not allowed; "
+                             f"expected 0 <= lowest < highest <= the stroke {stroke:g} m")
+        commands = {}
+        for cyl in CYLINDERS:
+            if cyl not in seg:
+                continue
+            ck = f"{key}.{cyl}"
+            c = dict(_table(where, ck, seg[cyl]))
+            _keys(where, ck, c, {"shape", "times", "values"})
+            if c["shape"] not in _COMMAND_SHAPES:
+                raise InputError(f"{where}: {ck}.shape = {shown(c['shape'])} is not allowed; "
+                                 f"expected one of {', '.join(_COMMAND_SHAPES)}")
+            _series(where, ck, c)
+            worst = max(c["values"], key=abs)
+            if abs(worst) > limit:
+                raise InputError(f"{where}: {ck}.values reach {worst:g} V; allowed within the "
+                                 f"valve's command range +/- {limit:g} V")
+            commands[cyl] = c
+        if not commands:
+            raise InputError(f"{where}: {key} plays no command; expected a front or rear table")
+        segments.append(OpenLoopSegment(start, stop, (lo, hi), commands))
+    return tuple(segments)
 
 
 PLAUSIBLE_BAND = 0.1      # m: a settling band this wide lets every error settle at once

@@ -45,16 +45,23 @@ def same_disturbances(a, b):
 
 @njit(cache=True, error_model="numpy")
 def closed_loop(kind, gains, design, k, sn, y0, x_ref, v_ref, dist, noise_x, noise_p,
-                method, n_sub, rtol, atol, ts, delay, out_y, out_u, out_meas, out_diag, stats):
+                segment, command, safe_stroke, method, n_sub, rtol, atol, ts, delay, out_y,
+                out_u, out_meas, out_diag, stats):
     """Run the loop over ``len(x_ref)`` samples; fill the (N, ...) output arrays in place.
 
     ``gains``/``design`` are (2, ...) per cylinder; ``out_y[k]`` is the state at ``t_k``,
     ``out_u[k]`` the command applied over ``[t_k, t_k+1)``; ``stats`` counts the plant's
-    derivative evaluations, accepted and rejected steps. Returns the number of samples run:
-    less than ``len(x_ref)`` if the plant integration failed in the last of them.
+    derivative evaluations, accepted and rejected steps. Open-loop segments
+    (:meth:`dtaas.scenario.Scenario.open_loop_samples`; zero-length arrays: none) play
+    ``command`` [V] instead of the controller while the measured position stays inside the
+    segment's ``safe_stroke`` [m]; the controller takes the cylinder back from a fresh state.
+    Returns the number of samples run: less than ``len(x_ref)`` if the plant integration
+    failed in the last of them.
     """
     n = x_ref.shape[0]
     st = np.zeros((2, N_CSTATE))
+    playing = np.zeros(2, np.int64)     # the segment each cylinder plays now (0: none)
+    ended = np.zeros(2, np.int64)       # the last segment a cylinder left by its safe stroke
     y = y0.copy()
     work = np.empty((N_WORK, N_STATE))
     u_new = np.zeros(2)
@@ -66,8 +73,22 @@ def closed_loop(kind, gains, design, k, sn, y0, x_ref, v_ref, dist, noise_x, noi
         for i in range(2):
             out_meas[kk, i, 0], out_meas[kk, i, 1], out_meas[kk, i, 2] = (meas[i, 0],
                                                                           meas[i, 1], meas[i, 2])
-            u_new[i] = controller_step(kind, st[i], gains[i], design[i], meas[i, 0], meas[i, 1],
-                                       meas[i, 2], x_ref[kk, i], v_ref[kk, i], ts)
+            seg = segment[kk, i] if segment.shape[0] > 0 else 0
+            if seg > 0 and seg != ended[i]:
+                lo, hi = safe_stroke[seg - 1, 0], safe_stroke[seg - 1, 1]
+                if lo <= meas[i, 0] <= hi:
+                    playing[i] = seg
+                else:
+                    ended[i] = seg
+            if playing[i] > 0 and (seg != playing[i] or seg == ended[i]):
+                playing[i] = 0
+                st[i, :] = 0.0           # the controller starts afresh, as at the run's start
+            if playing[i] > 0:
+                u_new[i] = command[kk, i]
+            else:
+                u_new[i] = controller_step(kind, st[i], gains[i], design[i], meas[i, 0],
+                                           meas[i, 1], meas[i, 2], x_ref[kk, i], v_ref[kk, i],
+                                           ts)
             out_diag[kk, i, 0] = st[i, S_SURFACE]
             out_diag[kk, i, 1] = st[i, S_DHAT]
             out_diag[kk, i, 2] = st[i, S_NODES]
@@ -96,7 +117,9 @@ class IntegrationStats(NamedTuple):
 class Result:
     """One closed-loop run: arrays (N, 2) per cylinder [front, rear], SI units.
 
-    ``fault`` holds the controller's fault code per sample (0: none; names in
+    ``x``, ``p1``, ``p2`` are the true states at ``t_k``; ``x_meas``, ``p1_meas``, ``p2_meas``
+    what the sensors read then (noise, quantisation, faults); ``u`` the command applied over
+    ``[t_k, t_k+1)``. ``fault`` holds the controller's fault code per sample (0: none; names in
     ``dtaas.control.layout.FAULT_NAMES``); ``integration`` what the plant integration cost.
     """
     scenario: Scenario
@@ -112,6 +135,8 @@ class Result:
     spool: np.ndarray
     u: np.ndarray
     x_meas: np.ndarray
+    p1_meas: np.ndarray
+    p2_meas: np.ndarray
     x_ref: np.ndarray
     v_ref: np.ndarray
     surface: np.ndarray
@@ -139,6 +164,9 @@ class LoopInputs:
     dist: np.ndarray
     noise_x: np.ndarray
     noise_p: np.ndarray
+    segment: np.ndarray        # open-loop segments (Scenario.open_loop_samples)
+    command: np.ndarray
+    safe_stroke: np.ndarray
 
 
 def prepare(scenario: Scenario, params: Params, seed: int | None = None) -> LoopInputs:
@@ -147,10 +175,12 @@ def prepare(scenario: Scenario, params: Params, seed: int | None = None) -> Loop
     t, x_ref, v_ref = scenario.sampled_references(ts, params.platform.spacing)
     seed = params.simulation.seed if seed is None else seed
     noise_x, noise_p = draw_noise(params, len(t), seed)
+    segment, command, safe_stroke = scenario.open_loop_samples(t)
     return LoopInputs(k=pack(params), sn=pack_sensors(params),
                       y0=equilibrium_state(params, x_ref[0, 0], x_ref[0, 1]), t=t,
                       x_ref=np.ascontiguousarray(x_ref), v_ref=np.ascontiguousarray(v_ref),
-                      dist=scenario.disturbance_samples(t), noise_x=noise_x, noise_p=noise_p)
+                      dist=scenario.disturbance_samples(t), noise_x=noise_x, noise_p=noise_p,
+                      segment=segment, command=command, safe_stroke=safe_stroke)
 
 
 def run_prepared(inputs: LoopInputs, kind: int, gains: np.ndarray, design: np.ndarray,
@@ -169,7 +199,8 @@ def run_prepared(inputs: LoopInputs, kind: int, gains: np.ndarray, design: np.nd
     sim = params.simulation
     done = closed_loop(kind, np.ascontiguousarray(gains), np.ascontiguousarray(design),
                        inputs.k, inputs.sn, inputs.y0, inputs.x_ref, inputs.v_ref, inputs.dist,
-                       inputs.noise_x, inputs.noise_p, INTEGRATORS[sim.integrator],
+                       inputs.noise_x, inputs.noise_p, inputs.segment, inputs.command,
+                       inputs.safe_stroke, INTEGRATORS[sim.integrator],
                        sim.substeps, sim.rtol, absolute_tolerances(), sim.sample_time,
                        params.sensors.computation_delay, out_y, out_u, out_meas, out_diag,
                        stats)
@@ -199,7 +230,8 @@ def simulate(scenario: Scenario, controller: str = "asmc", *, params: Params | N
     return Result(scenario=scenario, controller=controller, gains=gains.name,
                   seed=params.simulation.seed if seed is None else seed, params=params,
                   t=inputs.t, x=cols(X), v=cols(V), p1=cols(P1), p2=cols(P2), spool=cols(XV),
-                  u=u, x_meas=meas[:, :, 0], x_ref=inputs.x_ref, v_ref=inputs.v_ref,
+                  u=u, x_meas=meas[:, :, 0], p1_meas=meas[:, :, 1],
+                  p2_meas=meas[:, :, 2], x_ref=inputs.x_ref, v_ref=inputs.v_ref,
                   surface=diag[:, :, 0], disturbance_estimate=diag[:, :, 1],
                   nodes=diag[:, :, 2], fault=diag[:, :, 3], disturbance=inputs.dist,
                   integration=cost)

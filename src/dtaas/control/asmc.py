@@ -6,11 +6,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .common import dead_zone_inverse, integrate_allowed, sat
+from .common import integrate_allowed, opening_command, sat
 from .design import drift_speed, filter_pressures, full_opening_speed
-from .layout import (DM_KVR, DM_KVS, DM_N, DM_PS, DM_UVR, DM_UVS, G_ALPHA, G_BETA, G_DZ_WIDTH,
-                     G_E_SCALE, G_EPS, G_K1, G_K2, G_K3, G_PHI, G_USE_DZ, G_USE_RBF, G_V_SCALE,
-                     S_DHAT, S_INTEG, S_P1_FILT, S_P2_FILT, S_SURFACE, S_U)
+from .layout import (DM_N, DM_PS, G_ALPHA, G_BETA, G_E_SCALE, G_EPS, G_K1, G_K2, G_K3, G_PHI,
+                     G_USE_RBF, G_V_SCALE, S_DHAT, S_INTEG, S_P1_FILT, S_P2_FILT, S_SURFACE, S_U)
 from .rbf import rbf_step
 
 
@@ -52,9 +51,4 @@ def asmc_update(st: np.ndarray, g: np.ndarray, d: np.ndarray, x: float, p1: floa
         st[S_INTEG] += e * dt
     st[S_SURFACE] = s
     xv_c = sat(xv_d)
-    if g[G_USE_DZ] != 0.0:
-        return dead_zone_inverse(xv_c, d[DM_UVR], d[DM_UVS], d[DM_KVR], d[DM_KVS],
-                                 g[G_DZ_WIDTH])
-    if extend:
-        return xv_c / d[DM_KVS]
-    return xv_c / d[DM_KVR]
+    return opening_command(xv_c, extend, g, d)

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
+
+from .layout import DM_KVR, DM_KVS, DM_UVR, DM_UVS, G_DZ_WIDTH, G_USE_DZ
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -46,3 +49,15 @@ def dead_zone_inverse(xv_d: float, u_vr: float, u_vs: float, k_vr: float, k_vs: 
     else:
         chi = 1.0 if xv_d >= 0.0 else 0.0
     return (xv_d / k_vs + u_vs) * chi + (xv_d / k_vr + u_vr) * (1.0 - chi)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def opening_command(xv: float, extend: bool, g: np.ndarray, d: np.ndarray) -> float:
+    """The valve command [V] for the spool opening ``xv`` [-1, 1]: through the dead-zone
+    inverse with ``g[G_USE_DZ]`` (smoothing ``g[G_DZ_WIDTH]`` [V]), else over the valve's
+    slope beyond the dead zone on the side ``extend`` (ASMC, ADRC)."""
+    if g[G_USE_DZ] != 0.0:
+        return dead_zone_inverse(xv, d[DM_UVR], d[DM_UVS], d[DM_KVR], d[DM_KVS], g[G_DZ_WIDTH])
+    if extend:
+        return xv / d[DM_KVS]
+    return xv / d[DM_KVR]

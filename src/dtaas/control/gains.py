@@ -24,9 +24,9 @@ from ..params import Params, check_texts, finite_number, read_toml, shown, shown
 from .kernel import STALE_OPEN_MARGIN
 from .layout import (G_ADD_DIST, G_ADD_SURFACE, G_ALPHA, G_BETA, G_CENTRE_RATE, G_DZ_WIDTH,
                      G_E_SCALE, G_EPS, G_GAMMA, G_K1, G_K2, G_K3, G_KD, G_KFF, G_KI, G_KP,
-                     G_MAX_NODES, G_MERGE_DIST, G_P_FILTER, G_P_MAX, G_PHI, G_SIGMA, G_TF,
-                     G_TRACK_LIMIT, G_TRACK_SAMPLES, G_USE_DZ, G_USE_RBF, G_V_SCALE, G_WATCHDOG,
-                     G_WIDTH, G_X_MARGIN, KINDS, N_GAINS, RBF_MAX_NODES)
+                     G_MAX_NODES, G_MERGE_DIST, G_OMEGA_C, G_OMEGA_O, G_P_FILTER, G_P_MAX, G_PHI,
+                     G_SIGMA, G_TF, G_TRACK_LIMIT, G_TRACK_SAMPLES, G_USE_DZ, G_USE_RBF,
+                     G_V_SCALE, G_WATCHDOG, G_WIDTH, G_X_MARGIN, KINDS, N_GAINS, RBF_MAX_NODES)
 
 MM = 1.0e-3
 
@@ -113,6 +113,17 @@ SCHEMA: dict[str, dict[str, Gain]] = {
                                        boolean=True),
         "observer": Gain(G_USE_RBF, "-", 1.0, "use the RBF observer", boolean=True),
     },
+    "adrc": {
+        "omega_c": Gain(G_OMEGA_C, "rad/s", 1.0, "closed-loop bandwidth of the position loop"),
+        "omega_o": Gain(G_OMEGA_O, "rad/s", 1.0, "bandwidth of the extended state observer "
+                        "(both poles; below 2 / sample time)"),
+        "pressure_filter": _SURFACE["pressure_filter"],
+        "dead_zone_compensation": Gain(G_USE_DZ, "-", 1.0, "use the dead-zone inverse (off: "
+                                       "the observer estimates the dead zone as disturbance)",
+                                       boolean=True),
+        "dead_zone_width": Gain(G_DZ_WIDTH, "V", 1.0, "smoothing of the dead-zone inverse",
+                                lo_closed=True),
+    },
 }
 BUILTIN = ("paper", "tuned")
 
@@ -133,6 +144,12 @@ class GainSet:
         for key, spec in schema.items():
             g[spec.slot] = _to_si(spec, merged[key], merged, params)
         g[G_P_MAX] = params.sensors.pressure_range
+        ts = params.simulation.sample_time
+        if controller == "adrc" and g[G_OMEGA_O] * ts >= 2.0:
+            raise InputError(f"gains {self.name!r}: adrc.omega_o = {g[G_OMEGA_O]:g} rad/s is not "
+                             f"allowed at the sample time {ts:g} s; expected < {2.0 / ts:g} "
+                             f"rad/s (beyond it the observer's discrete poles leave the unit "
+                             f"circle)")
         return g
 
 
@@ -152,7 +169,7 @@ def _validate(values: Any, where: str,
     """The checked gains of a parsed file; tables and keys it leaves out are taken from
     ``base`` (None: the file must give every one)."""
     if not isinstance(values, dict):
-        raise InputError(f"{where}: expected tables [safety], [pid], [smc], [asmc]")
+        raise InputError(f"{where}: expected tables {', '.join(f'[{t}]' for t in SCHEMA)}")
     out = {}
     for section, schema in SCHEMA.items():
         if section not in values and base is None:

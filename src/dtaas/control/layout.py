@@ -5,17 +5,19 @@ gains vector; this module is the only place that knows their indices.
 """
 
 # --- kinds ----------------------------------------------------------------------------------
-PID, SMC, ASMC = 0, 1, 2
-KINDS = {"pid": PID, "smc": SMC, "asmc": ASMC}
+PID, SMC, ASMC, ADRC = 0, 1, 2, 3
+KINDS = {"pid": PID, "smc": SMC, "asmc": ASMC, "adrc": ADRC}
 
 # --- state vector -----------------------------------------------------------------------------
 (S_FAULT, S_FAULT_CODE, S_LAST_X, S_LAST_P1, S_LAST_P2, S_STALE, S_SURFACE, S_DHAT, S_NODES,
  S_INTEG, S_DFILT, S_XPREV, S_STARTED, S_U, S_TRACK_COUNT, S_TRACK_REF, S_TRACK_PHASE,
- S_P1_FILT, S_P2_FILT, S_LAST_U) = range(20)   # S_P*_FILT: low-pass filtered pressures [Pa]
+ S_P1_FILT, S_P2_FILT, S_LAST_U, S_XHAT) = range(21)   # S_P*_FILT: filtered pressures [Pa]
 # S_LAST_U: the guard's previous command [V] (0 V after a fault), for the stale watchdog
+# S_XHAT: the ADRC observer's position estimate z1 [m]; its total disturbance [m/s] is S_DHAT
+# and its previous spool opening [-] S_U, as the ASMC's estimate and desired opening
 RBF_MAX_NODES = 40
 RBF_DIM = 3                                    # network input: error, reference velocity, load p
-S_CENTRES = 20                                 # RBF_MAX_NODES x RBF_DIM centres
+S_CENTRES = S_XHAT + 1                           # RBF_MAX_NODES x RBF_DIM centres
 S_WEIGHTS = S_CENTRES + RBF_MAX_NODES * RBF_DIM
 N_STATE = S_WEIGHTS + RBF_MAX_NODES
 
@@ -38,6 +40,9 @@ G_K1, G_K2, G_K3, G_EPS, G_PHI = G0, G0 + 1, G0 + 2, G0 + 3, G0 + 4
  G_ADD_SURFACE, G_MERGE_DIST, G_CENTRE_RATE, G_MAX_NODES, G_USE_DZ, G_USE_RBF) = range(G0 + 5,
                                                                                       G0 + 20)
 G_P_FILTER = G0 + 20     # SMC and ASMC: time constant of the design model's pressure filter [s]
+# ADRC: controller and observer bandwidths [rad/s]; the dead-zone inverse and the pressure
+# filter in the ASMC's slots
+G_OMEGA_C, G_OMEGA_O = G0, G0 + 1
 N_GAINS = G0 + 21
 
 # --- design model vector (nominal parameters only) ----------------------------------------------

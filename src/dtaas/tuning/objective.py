@@ -59,15 +59,19 @@ def design_margins(controller: str, values: dict[str, Any], params: Params | Non
     params = params or Params()
     ops = operating_points(params)
     _, k_max = (dead_zone_composite_gain_range(values, params, design)
-                if controller == "asmc" else (1.0, 1.0))
+                if controller in ("asmc", "adrc") else (1.0, 1.0))
     gains = (1.0, k_max) if k_max > 1.0 else (1.0,)
-    if controller == "pid":
+    if controller in ("pid", "adrc"):        # no reaching terms: one linear law
         slopes = [(None, None)]
     else:
         fastest = max(op.design_speed for op in ops)
         slopes = surface_slopes(controller, values, fastest, n=SURFACE_POINTS)
-    each = [PointMargins(op, kg, x, k, fast_margins(controller, values, params, op, k, kg,
-                                                    design))
+    # a loop is set by its point, composite gain and slope: several |s| with the same slope
+    # (the SMC's two, inside and outside the layer) share one computation
+    loops = {key: fast_margins(controller, values, params, key[0], key[2], key[1], design)
+             for key in dict.fromkeys((op, kg, k) for op in ops for kg in gains
+                                      for _, k in slopes)}
+    each = [PointMargins(op, kg, x, k, loops[op, kg, k])
             for op in ops for kg in gains for x, k in slopes]
     at_one = [e.margins for e in each if e.composite_gain == 1.0]
     ms = [e.margins for e in each]

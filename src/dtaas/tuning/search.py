@@ -10,7 +10,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ..batch import dask_client
+from ..batch import _context, _reuse_freed_memory, dask_client
 from ..control.gains import load_gains
 from ..errors import InputError
 from ..params import Params
@@ -66,6 +66,20 @@ class _ClusterMap:
 
     def __call__(self, func, items) -> list:
         return self.client.gather(self.client.map(func, list(items), pure=False))
+
+
+class _PoolMap:
+    """``map(func, items)`` on ``workers`` local processes, results in order: the batch
+    runner's pool (:mod:`dtaas.batch`: forkserver workers that start with the compiled loop
+    loaded and keep freed memory), one candidate per task. A candidate that fails the margins
+    is not simulated and costs a fraction of one that is, so chunks of several candidates
+    (``Pool.map``'s default) leave a core idle at the end of a generation."""
+
+    def __init__(self, workers: int) -> None:
+        self.pool = _context(None).Pool(workers, initializer=_reuse_freed_memory)
+
+    def __call__(self, func, items) -> list:
+        return self.pool.map(func, items, chunksize=1)
 
 
 def initial_population(variant: str, seed: int, size: int | None = None) -> np.ndarray:
@@ -125,6 +139,7 @@ def tune(controller: str, budget: int = DEFAULT_BUDGET, seed: int = DEFAULT_SEED
                      + f" ({time.monotonic() - t0:.0f} s)")
 
     client = dask_client(scheduler) if scheduler else None
+    local = _PoolMap(workers) if client is None and workers > 1 else None
     try:
         res = differential_evolution(
             _Objective(controller, seed, params, design), _bounds(controller),
@@ -132,10 +147,12 @@ def tune(controller: str, budget: int = DEFAULT_BUDGET, seed: int = DEFAULT_SEED
             init=initial_population(controller, seed, population), mutation=(0.5, 1.0),
             recombination=0.7, seed=seed, polish=False, tol=0.0, atol=0.0,
             updating="deferred", callback=callback,
-            workers=_ClusterMap(client) if client else max(workers, 1))
+            workers=_ClusterMap(client) if client else local or 1)
     finally:
         if client is not None:
             client.close()
+        if local is not None:
+            local.pool.terminate()
     # what ships is rounded: take the best final member whose rounded gains still meet every
     # constraint (verification runs, not counted in the budget)
     kind, overrides, _ = VARIANTS[controller]

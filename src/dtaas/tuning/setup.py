@@ -9,7 +9,7 @@ from typing import Any
 
 
 
-CONTROLLERS = ("pid", "smc", "asmc")
+CONTROLLERS = ("pid", "smc", "asmc", "adrc")   # the tuned set: every built-in law
 
 # --- constraints --------------------------------------------------------------------------
 PM_MIN_DEG = 45.0          # phase margin of the loops on the linearised truth model
@@ -52,16 +52,20 @@ SEARCH_SPACE: dict[str, tuple[tuple[str, float, float, bool], ...]] = {
              ("eps", 0.01, 100.0, True),               # mm^(1-alpha)/s
              ("gamma", 0.1, 1.0e4, True),              # 1/s^2
              ("dead_zone_width", 0.1, 1.5, True)),     # V (sets the composite's gain peak)
+    "adrc": (("omega_c", 1.0, 100.0, True),            # rad/s
+             ("omega_o", 5.0, 500.0, True),            # rad/s (the observer's limit: 2000)
+             ("dead_zone_width", 0.1, 1.5, True)),     # V
 }
 # Gains held fixed (the rest of each section keeps the paper set's value and completion).
 # SMC: k2 and k3 enter the law only as (k2 + k3) s: their sum is tuned, k2 = k3 = sum / 2.
-FIXED: dict[str, dict[str, Any]] = {"pid": {}, "smc": {}, "asmc": {}}
+FIXED: dict[str, dict[str, Any]] = {"pid": {}, "smc": {}, "asmc": {}, "adrc": {}}
 TIED = {"k2+k3": ("k2", "k3")}
 # Ablation variants, tuned by the same method: name -> (controller, overrides, keys not tuned)
 VARIANTS: dict[str, tuple[str, dict[str, Any], tuple[str, ...]]] = {
     "pid": ("pid", {}, ()),
     "smc": ("smc", {}, ()),
     "asmc": ("asmc", {}, ()),
+    "adrc": ("adrc", {}, ()),
     "pid-no-ff": ("pid", {"velocity_feedforward": 0.0}, ("velocity_feedforward",)),
     "asmc-no-dz": ("asmc", {"dead_zone_compensation": False}, ("dead_zone_width",)),
     "asmc-no-observer": ("asmc", {"observer": False}, ("gamma",)),
@@ -74,4 +78,5 @@ FIXED_NOTES: dict[str, str] = {
            "0.2 s",
     "asmc": "phi = 1 mm, alpha = beta = 0.6, pressure_filter = 0.2 s, sigma and the RBF "
             "structure as in the paper set",
+    "adrc": "pressure_filter = 0.2 s, dead-zone inverse on (docs/baselines.md)",
 }
