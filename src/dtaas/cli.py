@@ -336,6 +336,26 @@ def report(out: Path, controller_names: str, fmt: str, design_file, params_file,
     return _faults_exit_code(faults)
 
 
+def _command_line(*words: str) -> str:
+    """The command that regenerates a file, for its header: the words given, empty ones
+    (options not used) left out."""
+    return " ".join(w for w in words if w)
+
+
+def _check_out_file(out: Path, overwrite: bool, *beside: Path) -> None:
+    """An ``--out`` file (and the files written ``beside`` it) may be written: none exists
+    unless ``overwrite``, and its folder exists and is writable."""
+    import os
+    for target in (out, *beside):
+        if target.exists() and not overwrite:
+            what = "" if target == out else f" {target}"
+            raise InputError(f"--out {out}:{what} exists; choose another file or pass "
+                             f"--overwrite")
+    if not out.parent.is_dir() or not os.access(out.parent, os.W_OK):
+        raise InputError(f"--out {out}: the folder {out.parent} does not exist or is not "
+                         f"writable")
+
+
 def _controller_list(text: str, allowed=tuple(KINDS)) -> list[str]:
     """``--controllers`` as a list: comma-separated names of built-in controllers, each
     once."""
@@ -405,18 +425,13 @@ def tune(controllers: str, budget: int, seed: int, workers, design_file, out: Pa
 
     from .tuning import tune_all, write_tuned_set
     names = _controller_list(controllers)
-    if out.exists() and not overwrite:
-        raise InputError(f"--out {out}: exists; choose another file or pass --overwrite")
-    if not out.parent.is_dir() or not os.access(out.parent, os.W_OK):
-        raise InputError(f"--out {out}: the folder {out.parent} does not exist or is not "
-                         f"writable")
+    _check_out_file(out, overwrite)
     plant = load_params(params_file)
     design = load_params(design_file) if design_file else None
-    command = " ".join(["dtaas tune", f"--controllers {','.join(names)}" if names != list(
+    command = _command_line("dtaas tune", f"--controllers {','.join(names)}" if names != list(
         KINDS) else "", f"--budget {budget} --seed {seed}",
         f"--params {params_file}" if params_file else "",
-        f"--design-params {design_file}" if design_file else "",
-        f"--out {out} --overwrite"]).replace("  ", " ").replace("  ", " ")
+        f"--design-params {design_file}" if design_file else "", f"--out {out} --overwrite")
     progress = _TuningProgress()
     t0 = time.monotonic()
     try:
@@ -591,31 +606,21 @@ def identify(logs, out: Path, params_file, overwrite: bool) -> int:
     """Fit the plant parameters to rig logs (docs/identification.md) and write them as a
     --params file with their standard errors, plus fit-report.md with figures. Exit code 4:
     written, but the fit did not converge (its residuals stay far above the sensor noise)."""
-    import os
-
     from .identify.fit import identify as fit_logs
     from .identify.report import params_text, write_fit_report
-    report = out.parent / "fit-report.md"
-    for target in (out, report):
-        if target.exists() and not overwrite:
-            raise InputError(f"--out {out}: {target} exists; choose another file or pass "
-                             f"--overwrite")
-    if not out.parent.is_dir() or not os.access(out.parent, os.W_OK):
-        raise InputError(f"--out {out}: the folder {out.parent} does not exist or is not "
-                         f"writable")
+    _check_out_file(out, overwrite, out.parent / "fit-report.md")
     prior = load_params(params_file)
     rigs = _read_logs(logs)
-    command = " ".join(["dtaas identify", *map(str, logs),
-                        f"--params {params_file}" if params_file else "", f"--out {out}"])
+    command = _command_line("dtaas identify", *map(str, logs),
+                            f"--params {params_file}" if params_file else "", f"--out {out}")
     fit = fit_logs(rigs, prior, progress=_progress)
-    out.write_text(params_text(fit, prior, command.replace("  ", " ")), encoding="utf-8")
+    out.write_text(params_text(fit, prior, command), encoding="utf-8")
     names = [p.name for p in logs]            # logs/<run>/log.csv: name them by their folder
     if len(set(names)) < len(names):
         names = [f"{p.parent.name}/{p.name}" for p in logs]
     if len(set(names)) < len(names):
         names = [p.as_posix() for p in logs]
-    written = write_fit_report(out.parent, fit, prior, rigs, names, out.name,
-                               command.replace("  ", " "))
+    written = write_fit_report(out.parent, fit, prior, rigs, names, out.name, command)
     load_params(out)
     for e in fit.estimates:
         shown = f"{e.value:.6g} +/- {e.std_error:.2g} {e.unit}" if e.fitted else \

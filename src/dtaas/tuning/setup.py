@@ -5,11 +5,9 @@ from __future__ import annotations
 
 from typing import Any
 
+from ..control.layout import KINDS
 
-
-
-
-CONTROLLERS = ("pid", "smc", "asmc", "adrc")   # the tuned set: every built-in law
+CONTROLLERS = tuple(KINDS)   # the tuned set: every built-in law
 
 # --- constraints --------------------------------------------------------------------------
 PM_MIN_DEG = 45.0          # phase margin of the loops on the linearised truth model
