@@ -67,6 +67,14 @@ def test_the_likely_unit_comes_from_the_parameter_unit(tmp_path, text, key, hint
     assert any(key in m and hint in m for m in messages), messages
 
 
+def test_a_value_whose_ratio_to_its_default_underflows_warns_without_failing(tmp_path):
+    # 5e-324 / 870 is 0.0 in floating point (found by the property test of test_validation)
+    with pytest.warns(PlausibilityWarning) as seen:
+        params = load_params(_file(tmp_path, "[fluid]\ndensity = 5e-324\n"))
+    assert params.fluid.density == 5e-324
+    assert "fluid.density" in str(seen[0].message) and "check its unit" in str(seen[0].message)
+
+
 def test_the_nominal_defaults_and_values_within_the_factor_give_no_warning(tmp_path):
     """Every key written at its default; then a paper-like, stiffer plant (values up to 100
     times off their default)."""

@@ -464,6 +464,8 @@ _MISTAKEN_UNITS: dict[str, tuple[tuple[str, float], ...]] = {
 def unit_hint(unit: str, ratio: float) -> str:
     """The likely unit of a value ``ratio`` times its expected size in ``unit`` (the mistaken
     unit whose size brings it within a factor of about 3), or a plain hint."""
+    if not 0.0 < ratio < math.inf:            # under- or overflowed: no unit explains it
+        return "check its unit"
     fits = sorted((abs(math.log10(ratio * size)), name)
                   for name, size in _MISTAKEN_UNITS.get(unit, ()))
     if fits and fits[0][0] <= 0.5:
@@ -486,7 +488,8 @@ def _warn_implausible(data: dict[str, Any], where: str) -> None:
             ratio = abs(value / f.default)
             if 1.0 / PLAUSIBLE_FACTOR < ratio < PLAUSIBLE_FACTOR:
                 continue
-            size = f"{ratio:.4g} times" if ratio > 1.0 else f"1/{1.0 / ratio:.4g} of"
+            size = (f"{ratio:.4g} times" if ratio > 1.0 else
+                    f"1/{abs(f.default / value):.4g} of")   # a subnormal's ratio underflows
             plausibility_warning(where, f"{table}.{f.name} = {value:g} {unit} is {size} its "
                                         f"default {f.default:g} {unit}; "
                                         f"{unit_hint(unit, ratio)}")
