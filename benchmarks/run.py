@@ -34,7 +34,8 @@ HERE = Path(__file__).resolve().parent
 # main module, and should not import every piece (scipy, the identification) each time
 PIECES = {"single_run": "single_run", "pure_python": "pure_python", "solve_ivp": "solve_ivp",
           "batch": "batch", "controller_update": "controller_update", "profile": "loop_profile",
-          "start": "start", "robustness": "robustness", "tune": "tune", "identify": "identify"}
+          "start": "start", "robustness": "robustness", "tune": "tune", "identify": "identify",
+          "plugins": "plugins"}
 
 
 def merge(parts: list[dict]) -> dict:

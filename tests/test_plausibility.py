@@ -75,6 +75,15 @@ def test_a_value_whose_ratio_to_its_default_underflows_warns_without_failing(tmp
     assert "fluid.density" in str(seen[0].message) and "check its unit" in str(seen[0].message)
 
 
+def test_a_tiny_ratio_times_a_mistaken_units_size_does_not_underflow(tmp_path):
+    # 5e-324 m over 1e-5 m is a positive ratio, but times the size of um (1e-6) it is 0.0
+    # (found by the property test of test_validation)
+    with pytest.warns(PlausibilityWarning) as seen:
+        load_params(_file(tmp_path, "[sensors]\nposition_resolution = 5e-324\n"))
+    assert "sensors.position_resolution" in str(seen[0].message)
+    assert "check its unit" in str(seen[0].message)
+
+
 def test_the_nominal_defaults_and_values_within_the_factor_give_no_warning(tmp_path):
     """Every key written at its default; then a paper-like, stiffer plant (values up to 100
     times off their default)."""

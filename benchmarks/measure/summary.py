@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-TARGETS = {   # figure: (comparison, threshold) from issue 3; identify_s: issue 11
+TARGETS = {   # figure: (comparison, threshold) from issue 3; identify_s: 11; plugin_*: 12
     "single_run_s": ("<=", 0.060),
     "speedup_vs_python": (">=", 25.0),
     "speedup_vs_solve_ivp": (">=", 40.0),
@@ -13,6 +13,8 @@ TARGETS = {   # figure: (comparison, threshold) from issue 3; identify_s: issue 
     "controller_update_compiled_us": ("<=", 1.0),
     "warm_start_s": ("<=", 3.0),
     "identify_s": ("<=", 60.0),
+    "plugin_compiled_vs_builtin_asmc": ("<=", 1.5),
+    "plugin_python_s": ("<=", 3.0),
 }
 
 _ROWS = [   # label, figure, its CPU figure
@@ -37,6 +39,9 @@ _ROWS = [   # label, figure, its CPU figure
     ("  controller-plant pairs [runs/s]", "robustness_controller_runs_per_s", None),
     ("tuning of PID, SMC, ASMC, dtaas tune [s]", "tune_s", None),
     ("dtaas identify, default plan [s]", "identify_s", None),
+    ("compiled plugin (pressure-pid) run [s]", "plugin_compiled_s", None),
+    ("  vs the built-in ASMC [x]", "plugin_compiled_vs_builtin_asmc", None),
+    ("Python plugin (python-pid) run [s]", "plugin_python_s", None),
 ]
 
 

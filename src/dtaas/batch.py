@@ -32,6 +32,7 @@ from typing import Any, Callable, Iterable, NamedTuple, Sequence
 import numpy as np
 
 from .control.gains import BUILTIN, GainSet, load_gains
+from .control.plugins import PluginFailure, register, registered_refs
 from .errors import InputError
 from .limit_cycle import result_limit_cycle
 from .metrics import result_metrics
@@ -46,7 +47,7 @@ ARRAY_FIELDS = ("t", "x", "v", "p1", "p2", "spool", "u", "x_meas", "x_ref", "v_r
 
 class Job(NamedTuple):
     """One run: a scenario (built-in name, file path or :class:`Scenario`), a controller
-    (``pid``, ``smc``, ``asmc``), the plant ``params`` (None: nominal), a gain set (name,
+    (a built-in name, or a plugin's name or reference, :mod:`dtaas.control.plugins`), the plant ``params`` (None: nominal), a gain set (name,
     file or :class:`GainSet`), the noise ``seed`` (None: ``params.simulation.seed``) and what
     the controller believes, ``design_params`` (None: the plant itself)."""
     scenario: str | Scenario = "target"
@@ -217,12 +218,18 @@ def run_job(job: Job | Sequence[Any], arrays: bool = False) -> dict[str, Any]:
                               for i, cyl in enumerate(CYLINDERS)}
         if arrays:
             out["arrays"] = {name: getattr(result, name) for name in ARRAY_FIELDS}
+    except PluginFailure:         # a broken law is not a bad draw: it stops the batch
+        raise
     except Exception as err:      # noqa: BLE001 - one bad draw must not stop a Monte Carlo
         out["error"] = f"{type(err).__name__}: {err}".splitlines()[0]
     return out
 
 
-def _run_chunk(chunk: list[tuple[int, Job]], arrays: bool) -> list[tuple[int, dict]]:
+def _run_chunk(chunk: list[tuple[int, Job]], arrays: bool,
+               plugins: tuple[str, ...] = ()) -> list[tuple[int, dict]]:
+    """Run a chunk of jobs, the controller plugins the caller resolved (their references,
+    :func:`dtaas.control.plugins.registered_refs`) resolved here first."""
+    register(plugins)
     return [(i, run_job(job, arrays)) for i, job in chunk]
 
 
@@ -318,20 +325,22 @@ def run_batch(jobs: Iterable[Job | Sequence[Any]], workers: int | None = None, *
     chunks = [list(enumerate(jobs))[i:i + chunksize] for i in range(0, n, chunksize)]
     results: list[dict[str, Any] | None] = [None] * n
     done = 0
+    refs = registered_refs()
     client = dask_client(scheduler) if scheduler else None
     if client is not None:
         from distributed import as_completed
         pool = None
         stream = (f.result() for f in as_completed(
-            client.map(_run_chunk, chunks, [arrays] * len(chunks), pure=False)))
+            client.map(_run_chunk, chunks, [arrays] * len(chunks), [refs] * len(chunks),
+                       pure=False)))
     elif workers == 1:
-        stream = (_run_chunk(c, arrays) for c in chunks)
+        stream = (_run_chunk(c, arrays, refs) for c in chunks)
         pool = None
     else:
         _warm()                     # fill the compile cache once, before the workers read it
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=_context(start_method),
                                    initializer=_reuse_freed_memory)
-        stream = pool.map(_run_chunk, chunks, [arrays] * len(chunks))
+        stream = pool.map(_run_chunk, chunks, [arrays] * len(chunks), [refs] * len(chunks))
     try:
         for part in stream:
             for i, res in part:

@@ -19,6 +19,7 @@ import click
 from ._numba_cache import loop_is_compiled
 from .control.gains import load_gains
 from .control.layout import KINDS
+from .control.plugins import PluginError, compiled_update, resolve_all
 from .batch import DRAWS
 from .errors import InputError, SimulationError
 from .experiment import (CONTROLLERS, FAULT_MEANING, Inputs, OutputFolder,
@@ -169,8 +170,9 @@ def compare(scenario: str, out: Path | None, controller_names: str, fmt: str, de
 
 @cli.command()
 @click.argument("scenario")
-@click.option("--controller", type=click.Choice(tuple(KINDS)), default=None,
-              help="[default: the one the scenario file names, else asmc]")
+@click.option("--controller", default=None,
+              help="A built-in controller or a plugin (dtaas controllers) [default: the one "
+                   "the scenario file names, else asmc]")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Output folder [default: results/SCENARIO-CONTROLLER].")
 @_format
@@ -180,9 +182,31 @@ def compare(scenario: str, out: Path | None, controller_names: str, fmt: str, de
 def run(scenario: str, controller: str, out: Path | None, fmt: str, design_file, plant_file,
         plant_map, params_file, gains: str, overwrite: bool) -> int:
     """Run one controller on SCENARIO (exit code 3 if it raised faults)."""
+    controller = _controller_list(controller)[0] if controller else None
     return _compare(scenario, (controller,), out or (
         lambda run: Path("results") / f"{Path(scenario).stem}-{run[0]}"), params_file, gains,
         overwrite, fmt, design_file, plant_file, plant_map)
+
+
+@cli.command()
+@click.argument("refs", nargs=-1)
+def controllers(refs: tuple[str, ...]) -> int:
+    """List the controllers: the built-ins, the plugins installed (entry points of
+    dtaas.controllers) and any REFS given (module:attribute or file.py:attribute), with their
+    declared gains."""
+    from .control.plugins import available
+    resolve_all(list(refs))
+    rows = available()
+    for name, spec, problem in rows:
+        if spec is None:
+            click.echo(f"{name:16s} BROKEN   {problem}")
+            continue
+        click.echo(f"{name:16s} {spec.form:9s}{spec.summary}  [{spec.origin}]")
+        for g in spec.gains:
+            tuned = f"tuned in [{g.low:g}, {g.high:g}]{' (log)' if g.log else ''}" if g.tune \
+                else f"fixed, allowed [{g.low:g}, {g.high:g}]"
+            click.echo(f"{'':16s}   {g.name} = {g.default:g} {g.unit}: {g.doc or '-'}; {tuned}")
+    return 1 if any(spec is None for _, spec, _ in rows) else 0
 
 
 @cli.command()
@@ -194,12 +218,13 @@ def faults(controller_names: str, params_file, gains: str) -> int:
     Exit code 1 if any run is neither "in spec" nor "fault detected and safe".
     """
     from .faults import judge, outcome_table
+    names = _controller_list(controller_names)
     params = load_params(params_file)
     gain_set = load_gains(gains)
     outcomes = []
     for name in builtin_names("faults"):
         sc = load_scenario(name, params)
-        for result in run_controllers(sc, _controller_list(controller_names), params=params,
+        for result in run_controllers(sc, names, params=params,
                                       gains=gain_set, progress=_progress).values():
             outcomes.append(judge(result))
     click.echo(f"\nfault scenarios, gains '{gain_set.name}', plant "
@@ -261,12 +286,12 @@ def robustness(scenario: str, runs: int, seed: int, draw: str, workers, out: Pat
     from .limit_cycle import RULE
     from .plotting import robustness_figure, save
     from .robustness import robustness_study, runs_table
+    names = _controller_list(controller_names)
     base = load_params(params_file)
     gain_set = load_gains(gains)
     sc = load_scenario(scenario, base)
     out = out or Path("results") / f"robustness-{Path(scenario).stem}"
     folder = OutputFolder(out, overwrite)
-    names = _controller_list(controller_names)
     click.echo(f"{runs} plants x {len(names)} controllers on {sc.name}", err=True)
     study = robustness_study(sc, names, runs=runs, seed=seed, gains=gain_set, base=base,
                              design=load_params(design_file) if design_file else None,
@@ -325,10 +350,11 @@ def report(out: Path, controller_names: str, fmt: str, design_file, params_file,
     if a controller raised faults)."""
     from .report import write_report
     check_trajectory_format(fmt)
+    names = tuple(_controller_list(controller_names))
     params = load_params(params_file)
     path, faults = write_report(out, params=params, gains=load_gains(gains),
                                 design=load_params(design_file) if design_file else None,
-                                controllers=tuple(_controller_list(controller_names)),
+                                controllers=names,
                                 inputs=Inputs(params_file=params_file, gains=gains,
                                               design_file=design_file),
                                 overwrite=overwrite, progress=_RunCounter("scenarios"), fmt=fmt)
@@ -356,17 +382,29 @@ def _check_out_file(out: Path, overwrite: bool, *beside: Path) -> None:
                          f"writable")
 
 
-def _controller_list(text: str, allowed=tuple(KINDS)) -> list[str]:
-    """``--controllers`` as a list: comma-separated names of built-in controllers, each
-    once."""
+def _controller_list(text: str, built_in_only: str | None = None) -> list[str]:
+    """``--controllers`` as a list of names: comma-separated built-in names, plugin names
+    (entry points) or plugin references (``module:attribute``, ``file.py:attribute``), each
+    resolved (:func:`dtaas.control.plugins.resolve`) and named once. ``built_in_only``: the
+    command that takes built-ins only, for the message."""
     names = [c.strip() for c in text.split(",") if c.strip()]
-    unknown = [c for c in names if c not in allowed]
-    if unknown or not names:
-        raise InputError(f"--controllers {text!r}: unknown controller "
-                         f"{(unknown or [''])[0]!r}; allowed: {', '.join(allowed)}")
-    if len(set(names)) < len(names):
-        raise InputError(f"--controllers {text!r}: a controller named twice")
-    return names
+    if not names:
+        raise InputError(f"--controllers {text!r}: no controller; allowed: "
+                         f"{', '.join(KINDS)} or a plugin (dtaas controllers)")
+    if built_in_only:
+        unknown = [c for c in names if c not in KINDS]
+        if unknown:
+            raise InputError(f"--controllers {text!r}: unknown controller {unknown[0]!r}; "
+                             f"allowed: {', '.join(KINDS)} ({built_in_only} needs a law's "
+                             f"linear model, which plugins do not declare)")
+    try:
+        specs = resolve_all(names)
+        for spec in specs:
+            if spec.form == "compiled":
+                compiled_update(spec)          # a law numba cannot compile fails here
+    except PluginError as err:
+        raise PluginError(f"--controllers {text!r}: {err}") from None
+    return [s.name for s in specs]
 
 
 class _TuningProgress:
@@ -439,7 +477,7 @@ def tune(controllers: str, budget: int, seed: int, workers, design_file, out: Pa
                           tuple(names), params=plant, design=design,
                           on_generation=progress.generation, scheduler=scheduler)
         write_tuned_set(out, values, budget=budget, seed=seed, command=command, params=plant,
-                        design=design, overwrite=overwrite)
+                        design=design, overwrite=overwrite, tuned=tuple(names))
     except KeyboardInterrupt:
         progress.close()
         click.echo(f"dtaas: tuning interrupted at {progress.where}, after "
@@ -468,7 +506,7 @@ def margins(controllers: str, design_file, out: Path, params_file, gains: str,
     from .margins import bode_figure, margin_rows, nyquist_figure
     from .plotting import save
     from .tuning import GM_MIN_DB, PM_MIN_DEG
-    names = _controller_list(controllers)
+    names = _controller_list(controllers, "margins")
     plant = load_params(params_file)
     design = load_params(design_file) if design_file else None
     gain_set = load_gains(gains)

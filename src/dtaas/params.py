@@ -466,7 +466,7 @@ def unit_hint(unit: str, ratio: float) -> str:
     unit whose size brings it within a factor of about 3), or a plain hint."""
     if not 0.0 < ratio < math.inf:            # under- or overflowed: no unit explains it
         return "check its unit"
-    fits = sorted((abs(math.log10(ratio * size)), name)
+    fits = sorted((abs(math.log10(ratio) + math.log10(size)), name)   # no underflow
                   for name, size in _MISTAKEN_UNITS.get(unit, ()))
     if fits and fits[0][0] <= 0.5:
         return f"looks like {fits[0][1]} given for {unit}"

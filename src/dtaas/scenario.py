@@ -24,6 +24,7 @@ import numpy as np
 from .errors import InputError
 from .kinematics import inverse_kinematics
 from .control.layout import KINDS
+from .control.plugins import resolve
 from .params import (Params, check_texts, finite_number, plausibility_warning, read_toml, shown,
                      shown_name, unit_hint)
 from .plant.layout import CYLINDERS, DISTURBANCE_CHANNELS, N_DIST
@@ -526,9 +527,14 @@ def _parse(data: dict[str, Any], where: str, params: Params) -> Scenario:
         raise InputError(f"{where}: ranked = {shown(ranked)} is not allowed; expected true or "
                          f"false")
     controller = data.get("controller")
-    if controller is not None and controller not in KINDS:
-        raise InputError(f"{where}: controller = {shown(controller)} is not allowed; expected "
-                         f"one of {', '.join(KINDS)}")
+    if controller is not None:
+        if not isinstance(controller, str):
+            raise InputError(f"{where}: controller = {shown(controller)} is not allowed; "
+                             f"expected one of {', '.join(KINDS)} or a plugin's name")
+        try:
+            controller = resolve(controller).name
+        except InputError as err:
+            raise InputError(f"{where}: controller = {shown(controller)}: {err}") from None
     sc = Scenario(name=name, description=str(data.get("description", "")),
                   paper_figure=str(data.get("paper_figure", "")), duration=duration,
                   frame=frame, profiles=profiles, disturbances=tuple(disturbances),

@@ -11,17 +11,18 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numba import njit
 
 from .control.design import pack_design
 from .control.gains import GainSet, load_gains
-from .control.kernel import controller_step
-from .control.layout import KINDS, S_DHAT, S_FAULT_CODE, S_NODES, S_SURFACE
+from .control.kernel import controller_step, plugin_step
+from .control.layout import S_DHAT, S_FAULT_CODE, S_NODES, S_SURFACE
 from .control.layout import N_STATE as N_CSTATE
-from .errors import SimulationError
+from .control.plugins import ControllerSpec, compiled_update, resolve
+from .errors import InputError, SimulationError
 from .params import Params
 from .plant.equilibrium import equilibrium_state
 from .plant.integrate import (INTEGRATORS, N_STATS, N_WORK, absolute_tolerances, advance,
@@ -44,12 +45,14 @@ def same_disturbances(a, b):
 
 
 @njit(cache=True, error_model="numpy")
-def closed_loop(kind, gains, design, k, sn, y0, x_ref, v_ref, dist, noise_x, noise_p,
+def closed_loop(kind, gains, design, law, law_gains, law_states, k, sn, y0, x_ref, v_ref, dist, noise_x, noise_p,
                 segment, command, safe_stroke, method, n_sub, rtol, atol, ts, delay, out_y,
                 out_u, out_meas, out_diag, stats):
     """Run the loop over ``len(x_ref)`` samples; fill the (N, ...) output arrays in place.
 
-    ``gains``/``design`` are (2, ...) per cylinder; ``out_y[k]`` is the state at ``t_k``,
+    ``gains``/``design`` are (2, ...) per cylinder; ``law`` is None for a built-in ``kind``,
+    else a compiled plugin's update (:func:`dtaas.control.plugins.compiled_update`) with its
+    gains ``law_gains`` (2, n) [SI] and ``law_states`` state entries; ``out_y[k]`` is the state at ``t_k``,
     ``out_u[k]`` the command applied over ``[t_k, t_k+1)``; ``stats`` counts the plant's
     derivative evaluations, accepted and rejected steps. Open-loop segments
     (:meth:`dtaas.scenario.Scenario.open_loop_samples`; zero-length arrays: none) play
@@ -60,6 +63,7 @@ def closed_loop(kind, gains, design, k, sn, y0, x_ref, v_ref, dist, noise_x, noi
     """
     n = x_ref.shape[0]
     st = np.zeros((2, N_CSTATE))
+    law_st = np.zeros((2, law_states))
     playing = np.zeros(2, np.int64)     # the segment each cylinder plays now (0: none)
     ended = np.zeros(2, np.int64)       # the last segment a cylinder left by its safe stroke
     y = y0.copy()
@@ -83,8 +87,13 @@ def closed_loop(kind, gains, design, k, sn, y0, x_ref, v_ref, dist, noise_x, noi
             if playing[i] > 0 and (seg != playing[i] or seg == ended[i]):
                 playing[i] = 0
                 st[i, :] = 0.0           # the controller starts afresh, as at the run's start
+                law_st[i, :] = 0.0
             if playing[i] > 0:
                 u_new[i] = command[kk, i]
+            elif law is not None:
+                u_new[i] = plugin_step(law, st[i], law_st[i], gains[i], law_gains[i],
+                                       design[i], meas[i, 0], meas[i, 1], meas[i, 2],
+                                       x_ref[kk, i], v_ref[kk, i], ts)
             else:
                 u_new[i] = controller_step(kind, st[i], gains[i], design[i], meas[i, 0],
                                            meas[i, 1], meas[i, 2], x_ref[kk, i], v_ref[kk, i],
@@ -183,10 +192,27 @@ def prepare(scenario: Scenario, params: Params, seed: int | None = None) -> Loop
                       segment=segment, command=command, safe_stroke=safe_stroke)
 
 
+class PluginArgs(NamedTuple):
+    """A compiled plugin in the loop: its C update (:func:`dtaas.control.plugins.
+    compiled_update`), its gains (2, n) per cylinder [SI] and its state size."""
+    update: Any
+    gains: np.ndarray
+    n_state: int
+
+
+def plugin_args(spec: ControllerSpec, gains: GainSet) -> PluginArgs | None:
+    """What :func:`run_prepared` needs of a compiled plugin (None for a built-in)."""
+    if spec.form != "compiled":
+        return None
+    g = gains.law_gains(spec)
+    return PluginArgs(compiled_update(spec), np.stack([g, g]), spec.n_state)
+
+
 def run_prepared(inputs: LoopInputs, kind: int, gains: np.ndarray, design: np.ndarray,
-                 params: Params) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
-                                          IntegrationStats]:
-    """Run the compiled loop; returns the (y, u, meas, diag) arrays and the integration cost.
+                 params: Params, plugin: PluginArgs | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, IntegrationStats]:
+    """Run the compiled loop (a compiled ``plugin``'s law, else the built-in ``kind``);
+    returns the (y, u, meas, diag) arrays and the integration cost.
 
     Raises :class:`SimulationError` if the plant cannot be integrated (a non-finite state).
     """
@@ -197,7 +223,9 @@ def run_prepared(inputs: LoopInputs, kind: int, gains: np.ndarray, design: np.nd
     out_diag = np.empty((n, 2, N_DIAG))
     stats = np.zeros(N_STATS, dtype=np.int64)
     sim = params.simulation
-    done = closed_loop(kind, np.ascontiguousarray(gains), np.ascontiguousarray(design),
+    law, law_gains, law_states = plugin or (None, np.zeros((2, 0)), 0)
+    done = closed_loop(kind, np.ascontiguousarray(gains), np.ascontiguousarray(design), law,
+                       np.ascontiguousarray(law_gains), law_states,
                        inputs.k, inputs.sn, inputs.y0, inputs.x_ref, inputs.v_ref, inputs.dist,
                        inputs.noise_x, inputs.noise_p, inputs.segment, inputs.command,
                        inputs.safe_stroke, INTEGRATORS[sim.integrator],
@@ -220,14 +248,18 @@ def simulate(scenario: Scenario, controller: str = "asmc", *, params: Params | N
     params = params or Params()
     design_params = design_params or params
     gains = load_gains(gains) if isinstance(gains, str) else gains
+    spec = resolve(controller)
+    if spec.form == "python":
+        return _simulate_python(scenario, spec, params, gains, design_params, seed)
     inputs = prepare(scenario, params, seed)
     # the controllers' beliefs, sampled at the loop's rate (watchdog times -> samples)
-    g = gains.vector(controller, dataclasses.replace(design_params, simulation=params.simulation))
+    g = gains.vector(spec.name, dataclasses.replace(design_params,
+                                                    simulation=params.simulation))
     d = pack_design(design_params)
-    y, u, meas, diag, cost = run_prepared(inputs, KINDS[controller], np.stack([g, g]),
-                                          np.stack([d, d]), params)
+    y, u, meas, diag, cost = run_prepared(inputs, spec.kind, np.stack([g, g]),
+                                          np.stack([d, d]), params, plugin_args(spec, gains))
     cols = lambda j: y[:, j::N_CYL_STATE]   # noqa: E731 - (N, 2) view of one state
-    return Result(scenario=scenario, controller=controller, gains=gains.name,
+    return Result(scenario=scenario, controller=spec.name, gains=gains.name,
                   seed=params.simulation.seed if seed is None else seed, params=params,
                   t=inputs.t, x=cols(X), v=cols(V), p1=cols(P1), p2=cols(P2), spool=cols(XV),
                   u=u, x_meas=meas[:, :, 0], p1_meas=meas[:, :, 1],
@@ -235,3 +267,18 @@ def simulate(scenario: Scenario, controller: str = "asmc", *, params: Params | N
                   surface=diag[:, :, 0], disturbance_estimate=diag[:, :, 1],
                   nodes=diag[:, :, 2], fault=diag[:, :, 3], disturbance=inputs.dist,
                   integration=cost)
+
+
+def _simulate_python(scenario: Scenario, spec: ControllerSpec, params: Params, gains: GainSet,
+                     design_params: Params, seed: int | None) -> Result:
+    """A Python plugin's run: sample by sample through :mod:`dtaas.interface` on the
+    built-in plant, which gives the compiled loop's run bit for bit for the same law."""
+    from .interface import HydraulicPlant, simulate_with_plant
+    if scenario.open_loop:
+        raise InputError(f"scenario {scenario.name}: open-loop segments run in the compiled "
+                         f"loop; {spec.name!r} is a Python plugin (allowed: built-in or "
+                         f"compiled controllers)")
+    n = len(scenario.sampled_references(params.simulation.sample_time,
+                                        params.platform.spacing)[0])
+    return simulate_with_plant(HydraulicPlant(params, seed, n), scenario, spec.name,
+                               params=params, gains=gains, design_params=design_params)

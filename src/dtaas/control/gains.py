@@ -22,6 +22,7 @@ import numpy as np
 from ..errors import InputError
 from ..params import Params, check_texts, finite_number, read_toml, shown, shown_name
 from .kernel import STALE_OPEN_MARGIN
+from .plugins import ControllerSpec, is_known, resolve
 from .layout import (G_ADD_DIST, G_ADD_SURFACE, G_ALPHA, G_BETA, G_CENTRE_RATE, G_DZ_WIDTH,
                      G_E_SCALE, G_EPS, G_GAMMA, G_K1, G_K2, G_K3, G_KD, G_KFF, G_KI, G_KP,
                      G_MAX_NODES, G_MERGE_DIST, G_OMEGA_C, G_OMEGA_O, G_P_FILTER, G_P_MAX, G_PHI,
@@ -135,12 +136,13 @@ class GainSet:
     values: dict[str, dict[str, Any]]
 
     def vector(self, controller: str, params: Params) -> np.ndarray:
-        """SI gains vector of one controller; the safety block uses the sensor range and Ts."""
-        if controller not in KINDS:
-            raise InputError(f"unknown controller {controller!r}; allowed: {', '.join(KINDS)}")
+        """SI gains vector of one controller (a plugin's: the safety block only, its own gains
+        are :meth:`law_gains`); the safety block uses the sensor range and Ts."""
+        if not is_known(controller):
+            resolve(controller)                # a plugin not resolved yet, or an error
         g = np.zeros(N_GAINS)
-        merged = {**self.values["safety"], **self.values[controller]}
-        schema = {**SCHEMA["safety"], **SCHEMA[controller]}
+        merged = {**self.values["safety"], **self.values.get(controller, {})}
+        schema = {**SCHEMA["safety"], **SCHEMA.get(controller, {})}
         for key, spec in schema.items():
             g[spec.slot] = _to_si(spec, merged[key], merged, params)
         g[G_P_MAX] = params.sensors.pressure_range
@@ -151,6 +153,12 @@ class GainSet:
                              f"rad/s (beyond it the observer's discrete poles leave the unit "
                              f"circle)")
         return g
+
+
+    def law_gains(self, spec: ControllerSpec) -> np.ndarray:
+        """A plugin's own gains [SI], in its declaration order: this set's table
+        ``[<plugin name>]``, the declared defaults where it gives no value."""
+        return spec.si_gains(self.values.get(spec.name))
 
 
 def _to_si(spec: Gain, value: Any, section: dict[str, Any], params: Params) -> float:
@@ -188,12 +196,31 @@ def _validate(values: Any, where: str,
                              f"[{schema[missing[0]].unit}]")
         out[section] = {key: _check_gain(where, section, key, table[key], spec)
                         if key in table else base[section][key] for key, spec in schema.items()}
-    extra = set(values) - set(SCHEMA) - {"description", "method"}
-    if extra:
-        raise InputError(f"{where}: unknown table [{shown_name(sorted(extra)[0])}]; allowed: "
-                         f"{', '.join(SCHEMA)}")
+    for name in sorted(set(values) - set(SCHEMA) - {"description", "method"}):
+        if not is_known(name) or name in KINDS:
+            raise InputError(f"{where}: unknown table [{shown_name(name)}]; allowed: "
+                             f"{', '.join(SCHEMA)}, or a plugin's name once --controllers "
+                             f"names it")
+        out[name] = _plugin_table(where, resolve(name), values[name])
     check_texts(where, values, ("description", "method"))
     return out
+
+
+def _plugin_table(where: str, spec: ControllerSpec, table: Any) -> dict[str, float]:
+    """A plugin's gain table, checked against its declarations (dtaas.control.plugins)."""
+    if not isinstance(table, dict):
+        raise InputError(f"{where}: [{spec.name}] must be a table of key = value, got "
+                         f"{shown(table)}")
+    declared = {g.name: g for g in spec.gains}
+    for key, value in table.items():
+        if key not in declared:
+            raise InputError(f"{where}: unknown key {spec.name}.{shown_name(key)}; allowed: "
+                             f"{', '.join(declared) or 'none (the plugin declares no gains)'}")
+        g = declared[key]
+        if not (finite_number(value) and g.low <= value <= g.high):
+            raise InputError(f"{where}: {spec.name}.{key} = {shown(value)} is not allowed; "
+                             f"expected a finite number in [{g.low:g}, {g.high:g}] [{g.unit}]")
+    return dict(table)
 
 
 def _check_gain(where: str, section: str, key: str, value: Any, spec: Gain) -> Any:

@@ -80,23 +80,47 @@ def _tracking_lost(st: np.ndarray, g: np.ndarray, x: float, xr: float) -> bool:
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def controller_step(kind: int, st: np.ndarray, g: np.ndarray, d: np.ndarray, x: float, p1: float,
-                    p2: float, xr: float, vr: float, dt: float) -> float:
-    """Measured x [m], p1, p2 [Pa]; reference xr [m], vr [m/s] -> saturated command [V]."""
+def guard(st: np.ndarray, g: np.ndarray, d: np.ndarray, x: float, p1: float, p2: float,
+          xr: float, vr: float) -> int:
+    """The safety guard's verdict on one sample (measured x [m], p1, p2 [Pa], reference xr
+    [m], vr [m/s]): a fault code, ``FAULT_NONE`` if the law may run."""
     if not (math.isfinite(x) and math.isfinite(p1) and math.isfinite(p2)
             and math.isfinite(xr) and math.isfinite(vr)):
-        return _fault(st, FAULT_NONFINITE)
+        return FAULT_NONFINITE
     margin, p_max, stroke = g[G_X_MARGIN], g[G_P_MAX], d[DM_L]
     if (x < -margin or x > stroke + margin or p1 < -0.01 * p_max or p1 > 1.01 * p_max
             or p2 < -0.01 * p_max or p2 > 1.01 * p_max):
-        return _fault(st, FAULT_RANGE)
+        return FAULT_RANGE
     if xr < -margin or xr > stroke + margin or abs(vr) > MAX_REFERENCE_SPEED:
-        return _fault(st, FAULT_REFERENCE)
+        return FAULT_REFERENCE
     if _stale(st, g, d, x, p1, p2):
-        return _fault(st, FAULT_STALE)
+        return FAULT_STALE
     if g[G_TRACK_LIMIT] > 0.0:
         if _tracking_lost(st, g, x, xr):
-            return _fault(st, FAULT_TRACKING)
+            return FAULT_TRACKING
+    return FAULT_NONE
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def accept(st: np.ndarray, d: np.ndarray, u: float) -> float:
+    """The guard's last word on a law's command ``u`` [V]: non-finite is a fault (0 V),
+    anything else is saturated to the valve's input range."""
+    if not math.isfinite(u):
+        return _fault(st, FAULT_NONFINITE)
+    st[S_FAULT] = 0.0
+    st[S_FAULT_CODE] = FAULT_NONE
+    lim = d[DM_ULIM]
+    st[S_LAST_U] = min(max(u, -lim), lim)
+    return st[S_LAST_U]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def controller_step(kind: int, st: np.ndarray, g: np.ndarray, d: np.ndarray, x: float, p1: float,
+                    p2: float, xr: float, vr: float, dt: float) -> float:
+    """Measured x [m], p1, p2 [Pa]; reference xr [m], vr [m/s] -> saturated command [V]."""
+    code = guard(st, g, d, x, p1, p2, xr, vr)
+    if code != FAULT_NONE:
+        return _fault(st, code)
     if kind == PID:
         u = pid_update(st, g, d, x, xr, vr, dt)
     elif kind == SMC:
@@ -107,10 +131,23 @@ def controller_step(kind: int, st: np.ndarray, g: np.ndarray, d: np.ndarray, x: 
         u = adrc_update(st, g, d, x, p1, p2, xr, vr, dt)
     else:
         u = math.nan
-    if not math.isfinite(u):
-        return _fault(st, FAULT_NONFINITE)
-    st[S_FAULT] = 0.0
-    st[S_FAULT_CODE] = FAULT_NONE
-    lim = d[DM_ULIM]
-    st[S_LAST_U] = min(max(u, -lim), lim)
-    return st[S_LAST_U]
+    return accept(st, d, u)
+
+
+@njit(cache=True, error_model="numpy")
+def plugin_step(law, st: np.ndarray, law_state: np.ndarray, g: np.ndarray, law_gains: np.ndarray,
+                d: np.ndarray, x: float, p1: float, p2: float, xr: float, vr: float,
+                dt: float) -> float:
+    """:func:`controller_step` of a compiled plugin: the same guard around
+    ``law(law_state, law_gains, d, x, p1, p2, xr, vr, dt)`` (``dtaas.control.plugins``);
+    ``st`` and ``g`` hold only the guard's entries (safety block). A fault zeroes
+    ``law_state[0]``, the law's *started* flag by convention, as it restarts the built-in
+    laws' filters on the next good sample."""
+    code = guard(st, g, d, x, p1, p2, xr, vr)
+    if code != FAULT_NONE:
+        u = _fault(st, code)
+    else:
+        u = accept(st, d, law(law_state, law_gains, d, x, p1, p2, xr, vr, dt))
+    if st[S_FAULT] != 0.0 and law_state.shape[0] > 0:
+        law_state[0] = 0.0
+    return u

@@ -10,6 +10,7 @@ from typing import Any
 
 
 from ..control.gains import SCHEMA, GainSet, load_gains
+from ..control.plugins import resolve
 from ..errors import InputError
 from ..params import Params
 from .setup import (CHATTER_MAX_V, CONTROLLERS, DEFAULT_SEED, DETUNED_MAX_ALLOW_M,
@@ -31,17 +32,22 @@ def _fmt(v: Any) -> str:
 def gain_file_text(values: dict[str, dict[str, Any]], header: list[str],
                    tuned: dict[str, set[str]] | None = None,
                    description: str = "", method: str = "") -> str:
-    """A complete gain file: every section and key of the schema, unit comments."""
+    """A complete gain file: every section and key of the schema, then a table per plugin in
+    ``values`` (every declared gain), with unit comments."""
     tuned = tuned or {}
     lines = [f"# {h}" if h else "#" for h in header]
     # a JSON string is a valid TOML basic string, whatever quotes the text holds
     lines += [f"description = {json.dumps(description)}", f"method = {json.dumps(method)}", ""]
-    for section, schema in SCHEMA.items():
+    units = {section: {key: spec.unit for key, spec in schema.items()}
+             for section, schema in SCHEMA.items()}
+    units.update({name: {g.name: g.unit for g in resolve(name).gains} for name in values
+                  if name not in SCHEMA and name not in ("description", "method")})
+    for section, keys in units.items():
         lines.append(f"[{section}]")
-        for key, spec in schema.items():
+        for key, unit in keys.items():
             tag = "tuned" if key in tuned.get(section, set()) else "fixed"
             text = f"{key} = {_fmt(values[section][key])}"
-            lines.append(f"{text:<27} # {spec.unit} ({tag})")
+            lines.append(f"{text:<27} # {unit} ({tag})")
         lines.append("")
     return "\n".join(lines)
 
@@ -78,12 +84,16 @@ def write_gain_file(path: str | Path, values: dict[str, dict[str, Any]], header:
 
 def write_tuned_set(path: str | Path, values: dict[str, dict[str, Any]], *, budget: int,
                     seed: int, command: str, params: Params | None = None,
-                    design: Params | None = None, overwrite: bool = False) -> Path:
+                    design: Params | None = None, overwrite: bool = False,
+                    tuned: tuple[str, ...] = CONTROLLERS) -> Path:
     """Verify a tuned gain table and write it as a gain file whose header states the method,
-    the constraints met and ``command``, the command that regenerates it."""
-    ver = verify(GainSet("tuned", values), seed=seed, params=params, design=design)
+    the constraints met and ``command``, the command that regenerates it; the keys of the
+    ``tuned`` controllers are marked tuned, the others fixed."""
+    plugins = tuple(c for c in values if c not in SCHEMA and c not in ("description", "method"))
+    ver = verify(GainSet("tuned", values), (*CONTROLLERS, *plugins), seed=seed, params=params,
+                 design=design)
     return write_gain_file(path, values, header_lines(budget, seed, ver, command),
-                           tuned={c: file_keys(c) for c in CONTROLLERS},
+                           tuned={c: file_keys(c) for c in tuned},
                            description="tuned gains: one method, same effort and constraints "
                                        "for every controller (docs/tuning.md)",
                            method=f"differential evolution, {budget} evaluations per "
@@ -142,8 +152,10 @@ def header_lines(budget: int, seed: int, verification: dict[str, Verification],
     ]
     for c, v in verification.items():
         m = v.evaluation.margins
-        lines.append(f"  {c}: PM {m.phase_margin_deg:.1f} deg, GM {m.gain_margin_db:.1f} dB, "
-                     f"crossover {m.crossover_rad_s:.1f} rad/s, max chattering "
+        margins = (f"PM {m.phase_margin_deg:.1f} deg, GM {m.gain_margin_db:.1f} dB, crossover "
+                   f"{m.crossover_rad_s:.1f} rad/s" if v.per_point else
+                   "margins not checked (a plugin declares no linear model)")
+        lines.append(f"  {c}: {margins}, max chattering "
                      f"{max(max(p) for p in v.evaluation.chattering_v.values()):.4f} V, "
                      f"constraints {'met' if v.evaluation.feasible else 'VIOLATED'}")
     lines.append("Fixed (not tuned): " + "; ".join(f"{c}: {n}" for c, n in FIXED_NOTES.items()))

@@ -13,16 +13,16 @@ import numpy as np
 
 from ..control.design import pack_design
 from ..control.gains import GainSet, load_gains
-from ..control.layout import KINDS
+from ..control.plugins import resolve
 from ..limit_cycle import limit_cycle
 from ..linear import (LoopMargins, OperatingPoint, dead_zone_composite_gain_range, fast_margins,
                       operating_points, surface_slopes)
 from ..params import Params
 from ..plant.layout import N_CYL_STATE, V, X
 from ..scenario import Scenario
-from ..simulate import prepare, run_prepared
+from ..simulate import plugin_args, prepare, run_prepared, simulate
 from .setup import (CHATTER_MAX_V, DEFAULT_SEED, DETUNED_MAX_ALLOW_M, DETUNED_MAX_RATIO, FIXED,
-                    GM_MIN_DB, INFEASIBLE_BASE, PENALTY_WEIGHT, PM_MIN_DEG, SEARCH_SPACE,
+                    GM_MIN_DB, INFEASIBLE_BASE, PENALTY_WEIGHT, PM_MIN_DEG, search_space,
                     SETTLE_BAND_M, SURFACE_POINTS, TIED)
 from .scenarios import ENDS_IN_HOLD, detuned_params, tuning_scenarios
 
@@ -40,6 +40,12 @@ class PointMargins:
     margins: LoopMargins
 
 
+# a plugin declares no linear model: its margins are not known, and not constrained
+NOT_CHECKED = LoopMargins(stable=True, phase_margin_deg=math.nan, gain_margin_db=math.nan,
+                          crossover_rad_s=math.nan, phase_crossover_rad_s=math.nan,
+                          max_pole_radius=math.nan)
+
+
 def design_margins(controller: str, values: dict[str, Any], params: Params | None = None,
                    design: Params | None = None) -> tuple[LoopMargins, list[PointMargins]]:
     """Worst margins of a law's loops on the linearised truth model (:mod:`dtaas.linear`).
@@ -54,9 +60,12 @@ def design_margins(controller: str, values: dict[str, Any], params: Params | Non
     composite's slope peaks. Checking the two ends covers the gains between them as long as
     the loop is stable on an interval of gains that holds both (an assumption, not checked
     point by point). ``params`` is the plant, ``design`` what the laws believe (default: the
-    plant).
+    plant). A plugin's margins are :data:`NOT_CHECKED` (NaN: it declares no linear model),
+    with no loops.
     """
     params = params or Params()
+    if resolve(controller).form != "built-in":
+        return NOT_CHECKED, []
     ops = operating_points(params)
     _, k_max = (dead_zone_composite_gain_range(values, params, design)
                 if controller in ("asmc", "adrc") else (1.0, 1.0))
@@ -136,15 +145,21 @@ class RunSummary:
 def run_summary(controller: str, gains: GainSet, scenario: Scenario, plant: Params,
                 design: Params, seed: int) -> RunSummary:
     """Run one scenario and reduce it to what the cost and constraints need."""
-    inp = _inputs(scenario, plant, seed)
-    g = gains.vector(controller, design)
-    d = pack_design(design)
-    y, u, _, diag, _ = run_prepared(inp, KINDS[controller], np.stack([g, g]),
-                                    np.stack([d, d]), plant)
-    x = y[:, [X, N_CYL_STATE + X]]
-    e = x - inp.x_ref
+    spec = resolve(controller)
+    if spec.form == "python":          # sample by sample (bit for bit the compiled loop's run)
+        r = simulate(scenario, controller, params=plant, gains=gains, design_params=design,
+                     seed=seed)
+        t, x_ref, v_ref, x, v, u, fault = r.t, r.x_ref, r.v_ref, r.x, r.v, r.u, r.fault
+    else:
+        inp = _inputs(scenario, plant, seed)
+        g = gains.vector(controller, design)
+        d = pack_design(design)
+        y, u, _, diag, _ = run_prepared(inp, spec.kind, np.stack([g, g]), np.stack([d, d]),
+                                        plant, plugin_args(spec, gains))
+        t, x_ref, v_ref = inp.t, inp.x_ref, inp.v_ref
+        x, v, fault = y[:, [X, N_CYL_STATE + X]], y[:, [V, N_CYL_STATE + V]], diag[:, :, 3]
+    e = x - x_ref
     w = scenario.windows[0]
-    t = inp.t
     mae, mx, last, ch = [], [], [], []
     for i in range(2):
         m = t >= w.start[i] - 1e-12
@@ -153,12 +168,12 @@ def run_summary(controller: str, gains: GainSet, scenario: Scenario, plant: Para
         mx.append(float(np.max(np.abs(ei))))
         last.append(float(np.max(np.abs(e[t >= t[-1] - 1.0 + 1e-12, i]))))
         ch.append(float(np.mean(np.abs(np.diff(u[:, i])))))
-    finite = bool(np.all(np.isfinite(y)) and np.all(np.isfinite(u)))
+    finite = bool(np.all(np.isfinite(x)) and np.all(np.isfinite(v)) and np.all(np.isfinite(u)))
     if not finite:
         mae = mx = last = [math.inf, math.inf]
-    cycling = limit_cycle(t, x, inp.x_ref, y[:, [V, N_CYL_STATE + V]], inp.v_ref).cycling
+    cycling = limit_cycle(t, x, x_ref, v, v_ref).cycling
     return RunSummary(tuple(mae), tuple(mx), tuple(last), tuple(ch),
-                      fault=bool(np.any(diag[:, :, 3] != 0.0)), finite=finite,
+                      fault=bool(np.any(fault != 0.0)), finite=finite,
                       limit_cycle=(bool(cycling[0]), bool(cycling[1])))
 
 
@@ -176,8 +191,10 @@ def gain_values(controller: str, x: dict[str, float], base: GainSet | None = Non
     its fixed values; ``overrides`` (an ablation variant's switches) come last.
     """
     values = copy.deepcopy((base or paper_set()).values)
+    if controller not in values:          # a plugin: its declared defaults
+        values[controller] = resolve(controller).defaults()
     if base is None:
-        values[controller].update(FIXED[controller])
+        values[controller].update(FIXED.get(controller, {}))
     for key, v in x.items():
         if key in TIED:
             for k in TIED[key]:
@@ -191,13 +208,13 @@ def gain_values(controller: str, x: dict[str, float], base: GainSet | None = Non
 def free_values(controller: str, section: dict[str, Any]) -> dict[str, float]:
     """A file section's values of the tuned keys (:data:`SEARCH_SPACE`; tied keys summed)."""
     return {key: (sum(section[k] for k in TIED[key]) if key in TIED else section[key])
-            for key, *_ in SEARCH_SPACE[controller]}
+            for key, *_ in search_space(controller)}
 
 
 def file_keys(controller: str) -> set[str]:
     """The file keys a controller's tuning sets."""
     out = set()
-    for key, *_ in SEARCH_SPACE[controller]:
+    for key, *_ in search_space(controller):
         out |= set(TIED.get(key, (key,)))
     return out
 

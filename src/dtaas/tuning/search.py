@@ -11,19 +11,18 @@ from typing import Any, Callable
 import numpy as np
 
 from ..batch import _context, _reuse_freed_memory, dask_client
-from ..control.gains import load_gains
-from ..errors import InputError
 from ..params import Params
 from . import setup
-from .setup import CONTROLLERS, DEFAULT_BUDGET, DEFAULT_SEED, SEARCH_SPACE, VARIANTS
+from ..control.plugins import register, registered_refs
+from .setup import CONTROLLERS, DEFAULT_BUDGET, DEFAULT_SEED, search_space, variant as variant_of
 from .objective import paper_set, evaluate, free_values, gain_values
 
 
 # -------------------------------------------------------------------------------- search
 
 def _space(variant: str) -> list[tuple[str, float, float, bool]]:
-    controller, _, dropped = VARIANTS[variant]
-    return [p for p in SEARCH_SPACE[controller] if p[0] not in dropped]
+    controller, _, dropped = variant_of(variant)
+    return [p for p in search_space(controller) if p[0] not in dropped]
 
 
 def _encode(variant: str, x: dict[str, float]) -> np.ndarray:
@@ -50,9 +49,11 @@ class _Objective:
     def __init__(self, variant: str, seed: int, params: Params | None,
                  design: Params | None) -> None:
         self.variant, self.seed, self.params, self.design = variant, seed, params, design
+        self.plugins = registered_refs()        # resolved again in a worker process
 
     def __call__(self, z: np.ndarray) -> float:
-        controller, overrides, _ = VARIANTS[self.variant]
+        register(self.plugins)
+        controller, overrides, _ = variant_of(self.variant)
         return evaluate(controller, _decode(self.variant, z), params=self.params,
                         design=self.design, seed=self.seed, overrides=overrides).cost
 
@@ -90,8 +91,8 @@ def initial_population(variant: str, seed: int, size: int | None = None) -> np.n
     b = np.array(_bounds(variant))
     lhs = qmc.LatinHypercube(d=len(b), seed=seed).random(size)
     pop = b[:, 0] + lhs * (b[:, 1] - b[:, 0])
-    paper = load_gains("paper").values[VARIANTS[variant][0]]
-    pop[0] = _encode(variant, free_values(VARIANTS[variant][0], paper))
+    controller = variant_of(variant)[0]
+    pop[0] = _encode(variant, free_values(controller, gain_values(controller, {})[controller]))
     return pop
 
 
@@ -107,8 +108,10 @@ def tune(controller: str, budget: int = DEFAULT_BUDGET, seed: int = DEFAULT_SEED
          scheduler: str | None = None) -> dict[str, float]:
     """Tune one controller; returns its free gains (file units, rounded to 3 digits).
 
-    ``controller`` is ``pid``, ``smc``, ``asmc`` or an ablation variant of :data:`VARIANTS`
-    (tuned by the same method; its switches are not part of the returned gains).
+    ``controller`` is a built-in law, an ablation variant of :data:`VARIANTS` (tuned by the
+    same method; its switches are not part of the returned gains) or a plugin (its declared
+    gains with ``tune``, over their declared bounds; no margins: a plugin declares no linear
+    model).
 
     Differential evolution, ``best1bin``, mutation (0.5, 1), recombination 0.7, population
     :data:`POPULATION`, ``budget // POPULATION - 1`` generations after the initial population
@@ -120,8 +123,7 @@ def tune(controller: str, budget: int = DEFAULT_BUDGET, seed: int = DEFAULT_SEED
     evaluate each generation instead of ``workers`` local processes (the same result).
     """
     from scipy.optimize import differential_evolution
-    if controller not in VARIANTS:
-        raise InputError(f"unknown controller {controller!r}; allowed: {', '.join(VARIANTS)}")
+    variant_of(controller)                   # an unknown name: one line
     population = setup.POPULATION
     generations = max(budget // population - 1, 0)
     t0 = time.monotonic()
@@ -155,7 +157,7 @@ def tune(controller: str, budget: int = DEFAULT_BUDGET, seed: int = DEFAULT_SEED
             local.pool.terminate()
     # what ships is rounded: take the best final member whose rounded gains still meet every
     # constraint (verification runs, not counted in the budget)
-    kind, overrides, _ = VARIANTS[controller]
+    kind, overrides, _ = variant_of(controller)
     order = np.argsort(res.population_energies)
     best = round_gains(_decode(controller, res.x))
     for j in order:

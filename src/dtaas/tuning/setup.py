@@ -6,6 +6,7 @@ from __future__ import annotations
 from typing import Any
 
 from ..control.layout import KINDS
+from ..control.plugins import resolve
 
 CONTROLLERS = tuple(KINDS)   # the tuned set: every built-in law
 
@@ -70,6 +71,25 @@ VARIANTS: dict[str, tuple[str, dict[str, Any], tuple[str, ...]]] = {
     "asmc-no-dz-no-observer": ("asmc", {"dead_zone_compensation": False, "observer": False},
                                ("gamma", "dead_zone_width")),
 }
+
+
+def search_space(controller: str) -> tuple[tuple[str, float, float, bool], ...]:
+    """The free gains (key, low, high, log) of a built-in law (:data:`SEARCH_SPACE`) or of a
+    plugin: its declared gains with ``tune``, over their declared bounds, in the file's
+    units."""
+    if controller in SEARCH_SPACE:
+        return SEARCH_SPACE[controller]
+    return tuple((g.name, g.low, g.high, g.log) for g in resolve(controller).gains if g.tune)
+
+
+def variant(name: str) -> tuple[str, dict[str, Any], tuple[str, ...]]:
+    """(controller, overrides, keys not tuned) of an ablation variant of :data:`VARIANTS`,
+    or of a plugin (``dtaas.control.plugins``), tuned as it is declared."""
+    if name in VARIANTS:
+        return VARIANTS[name]
+    return resolve(name).name, {}, ()
+
+
 FIXED_NOTES: dict[str, str] = {
     "pid": "derivative_filter = 0.01 s (paper completion)",
     "smc": "k2 = k3 (only k2 + k3 enters the law; their sum is tuned), pressure_filter = "
