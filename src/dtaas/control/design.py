@@ -21,9 +21,10 @@ import numpy as np
 from numba import njit
 
 from ..params import Params
-from .layout import (DM_A1, DM_A2, DM_CI, DM_G_FLOOR, DM_KFLOW, DM_KVR, DM_KVS, DM_L, DM_M, DM_N,
-                     DM_PS, DM_PT, DM_UVR, DM_UVS, DM_ULIM, G_P_FILTER, N_DESIGN, S_P1_FILT,
-                     S_P2_FILT, S_STARTED)
+from ..plant.layout import platform_matrices
+from .layout import (DM_A1, DM_A2, DM_BULK, DM_CI, DM_G_FLOOR, DM_KFLOW, DM_KVR, DM_KVS, DM_L,
+                     DM_M, DM_MASS, DM_N, DM_PS, DM_PT, DM_UVR, DM_UVS, DM_ULIM, DM_V01, DM_V02,
+                     DM_VISCOUS, G_P_FILTER, N_DESIGN, S_P1_FILT, S_P2_FILT, S_STARTED)
 
 G_FLOOR = 0.1   # the pressure margin under the root is kept above 10 % of its no-load value
 
@@ -39,6 +40,10 @@ def pack_design(params: Params) -> np.ndarray:
     d[DM_KVR], d[DM_KVS] = v.slope_lower, v.slope_upper
     d[DM_UVR], d[DM_UVS], d[DM_ULIM] = v.deadzone_lower, v.deadzone_upper, v.command_limit
     d[DM_CI], d[DM_L], d[DM_G_FLOOR] = c.internal_leakage, c.stroke, G_FLOOR
+    m11, _, m22, _, _ = platform_matrices(params)
+    d[DM_MASS] = 0.5 * (m11 + m22)
+    d[DM_BULK], d[DM_V01], d[DM_V02] = f.bulk_modulus, c.dead_volume_cap, c.dead_volume_rod
+    d[DM_VISCOUS] = params.friction.viscous
     return d
 
 
@@ -85,3 +90,46 @@ def full_opening_speed(p1: float, p2: float, extend: bool, d: np.ndarray) -> flo
 def drift_speed(p1: float, p2: float, d: np.ndarray) -> float:
     """Known part ``f`` [m/s]: rod drift from cross-piston leakage ``-Ci (p1 - p2) / A1``."""
     return -d[DM_CI] * (p1 - p2) / d[DM_A1]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def force_rate_gain(x: float, p1: float, p2: float, extend: bool, d: np.ndarray) -> float:
+    """``G`` [N/s] of the load-pressure model ``dF/dt = G xv - H v`` with ``F = A1 p1 - A2 p2``
+    (:func:`force_rate_damping` ``H``): the force rate at full opening, at the rod position x
+    [m] and chamber pressures p1, p2 [Pa].
+
+    ``G = beta Kf (A1 r1 / V1 + m A2 r2 / V2)``, ``V1 = V01 + A1 x``, ``V2 = V02 + A2 (L - x)``;
+    extending ``r1 = sqrt(ps - p1)``, ``r2 = sqrt(p2 - pt)``, retracting ``r1 = sqrt(p1 - pt)``,
+    ``r2 = sqrt(ps - p2)``; each pressure drop floored at ``G_FLOOR`` of ``ps - pt``, so that
+    ``G`` stays bounded away from zero.
+    """
+    ps, pt = d[DM_PS], d[DM_PT]
+    floor = d[DM_G_FLOOR] * (ps - pt)
+    if extend:
+        r1 = math.sqrt(max(ps - p1, floor))
+        r2 = math.sqrt(max(p2 - pt, floor))
+    else:
+        r1 = math.sqrt(max(p1 - pt, floor))
+        r2 = math.sqrt(max(ps - p2, floor))
+    return d[DM_BULK] * d[DM_KFLOW] * (d[DM_A1] * r1 / cap_volume(x, d)
+                                       + d[DM_M] * d[DM_A2] * r2 / rod_volume(x, d))
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def force_rate_damping(x: float, d: np.ndarray) -> float:
+    """``H = beta (A1^2 / V1 + A2^2 / V2)`` [N s/m]: the oil columns' stiffness seen through
+    the rod speed in ``dF/dt = G xv - H v`` (:func:`force_rate_gain`)."""
+    return d[DM_BULK] * (d[DM_A1] * d[DM_A1] / cap_volume(x, d)
+                         + d[DM_A2] * d[DM_A2] / rod_volume(x, d))
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def cap_volume(x: float, d: np.ndarray) -> float:
+    """Cap chamber volume [m^3] at the rod position x [m] (clipped to the stroke)."""
+    return d[DM_V01] + d[DM_A1] * min(max(x, 0.0), d[DM_L])
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def rod_volume(x: float, d: np.ndarray) -> float:
+    """Rod chamber volume [m^3] at the rod position x [m] (clipped to the stroke)."""
+    return d[DM_V02] + d[DM_A2] * (d[DM_L] - min(max(x, 0.0), d[DM_L]))

@@ -23,7 +23,8 @@ from ..errors import InputError
 from ..params import Params, check_texts, finite_number, read_toml, shown, shown_name
 from .kernel import STALE_OPEN_MARGIN
 from .plugins import ControllerSpec, is_known, resolve
-from .layout import (G_ADD_DIST, G_ADD_SURFACE, G_ALPHA, G_BETA, G_CENTRE_RATE, G_DZ_WIDTH,
+from .layout import (G_ADD_DIST, G_ADD_SURFACE, G_ALPHA, G_FORCE_FILTER, G_GAMMA_LOAD,
+                     G_VELOCITY_FILTER, G_BETA, G_CENTRE_RATE, G_DZ_WIDTH,
                      G_E_SCALE, G_EPS, G_GAMMA, G_K1, G_K2, G_K3, G_KD, G_KFF, G_KI, G_KP,
                      G_MAX_NODES, G_MERGE_DIST, G_OMEGA_C, G_OMEGA_O, G_P_FILTER, G_P_MAX, G_PHI,
                      G_SIGMA, G_TF, G_TRACK_LIMIT, G_TRACK_SAMPLES, G_USE_DZ, G_USE_RBF,
@@ -121,6 +122,22 @@ SCHEMA: dict[str, dict[str, Gain]] = {
         "pressure_filter": _SURFACE["pressure_filter"],
         "dead_zone_compensation": Gain(G_USE_DZ, "-", 1.0, "use the dead-zone inverse (off: "
                                        "the observer estimates the dead zone as disturbance)",
+                                       boolean=True),
+        "dead_zone_width": Gain(G_DZ_WIDTH, "V", 1.0, "smoothing of the dead-zone inverse",
+                                lo_closed=True),
+    },
+    "arc": {
+        "k1": Gain(G_K1, "1/s", 1.0, "position loop gain: z2 = v - (vr - k1 z1)"),
+        "k2": Gain(G_K2, "1/s", 1.0, "velocity loop gain of the desired force"),
+        "k3": Gain(G_K3, "1/s", 1.0, "force loop gain"),
+        "load_adaptation": Gain(G_GAMMA_LOAD, "kN/m", 1.0e3, "rate of the load estimate per "
+                                "m/s of velocity error, dW/dt = -gamma z2 (0: fixed at the "
+                                "measured force)", lo_closed=True),
+        "force_filter": Gain(G_FORCE_FILTER, "s", 1.0, "time constant of the desired-force "
+                             "filter whose rate stands for its derivative"),
+        "velocity_filter": Gain(G_VELOCITY_FILTER, "s", 1.0, "time constant of the rod "
+                                "velocity's derivative filter", lo_closed=True),
+        "dead_zone_compensation": Gain(G_USE_DZ, "-", 1.0, "use the dead-zone inverse",
                                        boolean=True),
         "dead_zone_width": Gain(G_DZ_WIDTH, "V", 1.0, "smoothing of the dead-zone inverse",
                                 lo_closed=True),

@@ -15,8 +15,9 @@ import numpy as np
 from numba import njit
 
 from .adrc import adrc_update
+from .arc import arc_update
 from .asmc import asmc_update
-from .layout import (ADRC, ASMC, DM_L, DM_ULIM, DM_UVR, DM_UVS, FAULT_NONE, FAULT_NONFINITE,
+from .layout import (ADRC, ARC, ASMC, DM_L, DM_ULIM, DM_UVR, DM_UVS, FAULT_NONE, FAULT_NONFINITE,
                      FAULT_RANGE, FAULT_REFERENCE, FAULT_STALE, FAULT_TRACKING, G_TRACK_LIMIT,
                      G_TRACK_SAMPLES, G_P_MAX, G_WATCHDOG, G_X_MARGIN, PID, S_FAULT, S_FAULT_CODE,
                      S_LAST_P1, S_LAST_P2, S_LAST_U, S_LAST_X, S_STALE, S_STARTED, S_TRACK_COUNT,
@@ -129,6 +130,8 @@ def controller_step(kind: int, st: np.ndarray, g: np.ndarray, d: np.ndarray, x: 
         u = asmc_update(st, g, d, x, p1, p2, xr, vr, dt)
     elif kind == ADRC:
         u = adrc_update(st, g, d, x, p1, p2, xr, vr, dt)
+    elif kind == ARC:
+        u = arc_update(st, g, d, x, p1, p2, xr, vr, dt)
     else:
         u = math.nan
     return accept(st, d, u)

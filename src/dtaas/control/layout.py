@@ -5,19 +5,22 @@ gains vector; this module is the only place that knows their indices.
 """
 
 # --- kinds ----------------------------------------------------------------------------------
-PID, SMC, ASMC, ADRC = 0, 1, 2, 3
-KINDS = {"pid": PID, "smc": SMC, "asmc": ASMC, "adrc": ADRC}
+PID, SMC, ASMC, ADRC, ARC = 0, 1, 2, 3, 4
+KINDS = {"pid": PID, "smc": SMC, "asmc": ASMC, "adrc": ADRC, "arc": ARC}
 
 # --- state vector -----------------------------------------------------------------------------
 (S_FAULT, S_FAULT_CODE, S_LAST_X, S_LAST_P1, S_LAST_P2, S_STALE, S_SURFACE, S_DHAT, S_NODES,
  S_INTEG, S_DFILT, S_XPREV, S_STARTED, S_U, S_TRACK_COUNT, S_TRACK_REF, S_TRACK_PHASE,
- S_P1_FILT, S_P2_FILT, S_LAST_U, S_XHAT) = range(21)   # S_P*_FILT: filtered pressures [Pa]
+ S_P1_FILT, S_P2_FILT, S_LAST_U, S_XHAT, S_FORCE_FILT, S_VR_PREV) = range(23)
+# S_P*_FILT: filtered pressures [Pa]
 # S_LAST_U: the guard's previous command [V] (0 V after a fault), for the stale watchdog
 # S_XHAT: the ADRC observer's position estimate z1 [m]; its total disturbance [m/s] is S_DHAT
 # and its previous spool opening [-] S_U, as the ASMC's estimate and desired opening
+# ARC: S_FORCE_FILT the filtered desired force [N], S_VR_PREV the previous reference velocity
+# [m/s], S_INTEG the load estimate [N], S_DFILT the rod velocity estimate [m/s]
 RBF_MAX_NODES = 40
 RBF_DIM = 3                                    # network input: error, reference velocity, load p
-S_CENTRES = S_XHAT + 1                           # RBF_MAX_NODES x RBF_DIM centres
+S_CENTRES = S_VR_PREV + 1                           # RBF_MAX_NODES x RBF_DIM centres
 S_WEIGHTS = S_CENTRES + RBF_MAX_NODES * RBF_DIM
 N_STATE = S_WEIGHTS + RBF_MAX_NODES
 
@@ -43,9 +46,16 @@ G_P_FILTER = G0 + 20     # SMC and ASMC: time constant of the design model's pre
 # ADRC: controller and observer bandwidths [rad/s]; the dead-zone inverse and the pressure
 # filter in the ASMC's slots
 G_OMEGA_C, G_OMEGA_O = G0, G0 + 1
+# ARC: the backstepping gains in the surface's slots (k1, k2, k3 [1/s]), then the load
+# adaptation rate [N/m], the desired-force filter and the velocity filter [s]; the dead-zone
+# inverse in the ASMC's slots
+G_GAMMA_LOAD, G_FORCE_FILTER, G_VELOCITY_FILTER = G0 + 3, G0 + 4, G0 + 5
 N_GAINS = G0 + 21
 
 # --- design model vector (nominal parameters only) ----------------------------------------------
 (DM_A1, DM_A2, DM_N, DM_M, DM_PS, DM_PT, DM_KFLOW, DM_KVR, DM_KVS, DM_UVR, DM_UVS, DM_ULIM,
- DM_CI, DM_L, DM_G_FLOOR) = range(15)
-N_DESIGN = 15
+ DM_CI, DM_L, DM_G_FLOOR, DM_MASS, DM_BULK, DM_V01, DM_V02, DM_VISCOUS) = range(20)
+# DM_MASS: the mass a rod moves [kg] (the mean of the platform's two diagonal entries and a
+# piston), DM_BULK: bulk modulus [Pa], DM_V01/DM_V02: dead volumes [m^3], DM_VISCOUS: viscous
+# friction [N s/m] (ARC's load-pressure model)
+N_DESIGN = 20

@@ -144,7 +144,9 @@ _BUILTIN_SUMMARY = {"pid": "PID with anti-windup and velocity feed-forward (pape
                     "asmc": "adaptive sliding mode control with the improved-RBF observer and "
                             "dead-zone inverse (the paper's)",
                     "adrc": "active disturbance rejection control, linear ESO "
-                            "(docs/baselines.md)"}
+                            "(docs/baselines.md)",
+                    "arc": "adaptive robust backstepping on the load-pressure model "
+                           "(docs/baselines.md)"}
 BUILTINS = {name: ControllerSpec(name, "built-in", "built-in", name, summary=_BUILTIN_SUMMARY[name])
             for name in KINDS}
 _REGISTERED: dict[str, ControllerSpec] = {}

@@ -30,6 +30,11 @@ DESIGN = {
     L.DM_L: ("stroke", "m", "cylinder stroke"),
     L.DM_G_FLOOR: ("margin_floor", "-", "floor of the design gain's pressure margin, share of "
                    "its no-load value"),
+    L.DM_MASS: ("moved_mass", "kg", "mass a rod moves (load-pressure model)"),
+    L.DM_BULK: ("bulk_modulus", "Pa", "oil bulk modulus (load-pressure model)"),
+    L.DM_V01: ("dead_volume_cap", "m^3", "cap-side dead volume (load-pressure model)"),
+    L.DM_V02: ("dead_volume_rod", "m^3", "rod-side dead volume (load-pressure model)"),
+    L.DM_VISCOUS: ("viscous_friction", "N s/m", "viscous friction (load-pressure model)"),
 }
 PRESSURE_RANGE = ("pressure_range", "Pa", "pressure sensor range; a reading beyond +-1 % of "
                   "it is out of range")

@@ -143,7 +143,7 @@ def header_lines(budget: int, seed: int, verification: dict[str, Verification],
         "linearised truth model (dtaas.linear:",
         "both cylinders extending and retracting, at a hold and moving; SMC, ASMC: every slope "
         "of the reaching terms",
-        "over |s| from 0 to valve saturation; ASMC, ADRC: at the peak gain of the dead-zone "
+        "over |s| from 0 to valve saturation; ASMC, ADRC, ARC: at the peak gain of the dead-zone "
         "composite too),",
         f"chattering <= {CHATTER_MAX_V:g} V/sample on every tuning scenario, detuned-plant "
         "check (bulk modulus 0.7 GPa, supply 12 MPa,",

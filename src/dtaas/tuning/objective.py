@@ -17,6 +17,7 @@ from ..control.plugins import resolve
 from ..limit_cycle import limit_cycle
 from ..linear import (LoopMargins, OperatingPoint, dead_zone_composite_gain_range, fast_margins,
                       operating_points, surface_slopes)
+from ..linear_law import NUMERIC_LAWS, numeric_margins
 from ..params import Params
 from ..plant.layout import N_CYL_STATE, V, X
 from ..scenario import Scenario
@@ -68,16 +69,18 @@ def design_margins(controller: str, values: dict[str, Any], params: Params | Non
         return NOT_CHECKED, []
     ops = operating_points(params)
     _, k_max = (dead_zone_composite_gain_range(values, params, design)
-                if controller in ("asmc", "adrc") else (1.0, 1.0))
+                if controller in ("asmc", "adrc", "arc") else (1.0, 1.0))
     gains = (1.0, k_max) if k_max > 1.0 else (1.0,)
-    if controller in ("pid", "adrc"):        # no reaching terms: one linear law
+    if controller in ("pid", "adrc", "arc"):        # no reaching terms: one linear law
         slopes = [(None, None)]
     else:
         fastest = max(op.design_speed for op in ops)
         slopes = surface_slopes(controller, values, fastest, n=SURFACE_POINTS)
     # a loop is set by its point, composite gain and slope: several |s| with the same slope
     # (the SMC's two, inside and outside the layer) share one computation
-    loops = {key: fast_margins(controller, values, params, key[0], key[2], key[1], design)
+    loops = {key: (numeric_margins(controller, values, params, key[0], key[1], design)
+                   if controller in NUMERIC_LAWS else
+                   fast_margins(controller, values, params, key[0], key[2], key[1], design))
              for key in dict.fromkeys((op, kg, k) for op in ops for kg in gains
                                       for _, k in slopes)}
     each = [PointMargins(op, kg, x, k, loops[op, kg, k])

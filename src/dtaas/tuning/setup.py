@@ -54,10 +54,15 @@ SEARCH_SPACE: dict[str, tuple[tuple[str, float, float, bool], ...]] = {
     "adrc": (("omega_c", 1.0, 100.0, True),            # rad/s
              ("omega_o", 5.0, 500.0, True),            # rad/s (the observer's limit: 2000)
              ("dead_zone_width", 0.1, 1.5, True)),     # V
+    "arc": (("k1", 1.0, 100.0, True),                  # 1/s
+            ("k2", 1.0, 300.0, True),                  # 1/s
+            ("k3", 1.0, 300.0, True),                  # 1/s
+            ("load_adaptation", 1.0, 1.0e4, True),     # kN/m
+            ("dead_zone_width", 0.1, 1.5, True)),      # V
 }
 # Gains held fixed (the rest of each section keeps the paper set's value and completion).
 # SMC: k2 and k3 enter the law only as (k2 + k3) s: their sum is tuned, k2 = k3 = sum / 2.
-FIXED: dict[str, dict[str, Any]] = {"pid": {}, "smc": {}, "asmc": {}, "adrc": {}}
+FIXED: dict[str, dict[str, Any]] = {"pid": {}, "smc": {}, "asmc": {}, "adrc": {}, "arc": {}}
 TIED = {"k2+k3": ("k2", "k3")}
 # Ablation variants, tuned by the same method: name -> (controller, overrides, keys not tuned)
 VARIANTS: dict[str, tuple[str, dict[str, Any], tuple[str, ...]]] = {
@@ -65,6 +70,7 @@ VARIANTS: dict[str, tuple[str, dict[str, Any], tuple[str, ...]]] = {
     "smc": ("smc", {}, ()),
     "asmc": ("asmc", {}, ()),
     "adrc": ("adrc", {}, ()),
+    "arc": ("arc", {}, ()),
     "pid-no-ff": ("pid", {"velocity_feedforward": 0.0}, ("velocity_feedforward",)),
     "asmc-no-dz": ("asmc", {"dead_zone_compensation": False}, ("dead_zone_width",)),
     "asmc-no-observer": ("asmc", {"observer": False}, ("gamma",)),
@@ -97,4 +103,6 @@ FIXED_NOTES: dict[str, str] = {
     "asmc": "phi = 1 mm, alpha = beta = 0.6, pressure_filter = 0.2 s, sigma and the RBF "
             "structure as in the paper set",
     "adrc": "pressure_filter = 0.2 s, dead-zone inverse on (docs/baselines.md)",
+    "arc": "force_filter = 0.03 s, velocity_filter = 0.02 s, dead-zone inverse on "
+           "(docs/baselines.md)",
 }
