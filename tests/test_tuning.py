@@ -19,6 +19,7 @@ from dtaas import linear as L
 from dtaas import tuning as T
 from dtaas.control.gains import load_gains
 from dtaas.errors import InputError
+from dtaas.linear_law import NUMERIC_LAWS, numeric_margins
 from dtaas.params import Params
 from dtaas.scenario import builtin_names, load_scenario
 
@@ -113,8 +114,10 @@ def test_design_margins_are_the_loops_computed_one_by_one(controller):
         assert len({e.surface_slope for e in each}) == 2 < len({e.surface_mm for e in each})
     hexed = lambda m: [float(v).hex() for v in dataclasses.astuple(m)]   # noqa: E731
     for e in each:
-        alone = L.fast_margins(controller, vals, Params(), e.op, e.surface_slope,
-                               e.composite_gain)
+        alone = (numeric_margins(controller, vals, Params(), e.op, e.composite_gain)
+                 if controller in NUMERIC_LAWS else
+                 L.fast_margins(controller, vals, Params(), e.op, e.surface_slope,
+                                e.composite_gain))
         assert hexed(e.margins) == hexed(alone)
 
 
@@ -155,7 +158,7 @@ def test_tuned_gains_meet_margins_on_the_truth_model(tuned, controller):
     worst, each = T.design_margins(controller, tuned.values[controller])
     if controller == "pid":                         # every operating point
         assert len(each) == 8
-    elif controller == "adrc":                      # ... at both ends of the composite
+    elif controller in ("adrc", "arc"):             # ... at both ends of the composite
         assert len(each) == 16 and {e.composite_gain for e in each} - {1.0}
     else:                                           # and the |s| range up to saturation
         assert len(each) > 16 and min(e.surface_mm for e in each) == 0.0

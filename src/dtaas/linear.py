@@ -370,7 +370,8 @@ def _law_parts(controller: str, key: tuple, ts: float, surface_slope: float | No
         return (adrc_speed_law(values, ts),
                 _pressure_path(controller, values["pressure_filter"], ts))
     if controller not in ("smc", "asmc"):
-        raise InputError(f"unknown controller {controller!r}; allowed: pid, smc, asmc, adrc")
+        raise InputError(f"unknown controller {controller!r}; allowed: pid, smc, asmc, adrc "
+                         f"(arc: dtaas.linear_law)")
     if surface_slope is None:
         surface_slope = reaching_law(controller, values)[1](values["phi"])
     return (sliding_speed_law(controller, values, ts, surface_slope),

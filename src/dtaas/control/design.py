@@ -104,13 +104,13 @@ def force_rate_gain(x: float, p1: float, p2: float, extend: bool, d: np.ndarray)
     ``G`` stays bounded away from zero.
     """
     ps, pt = d[DM_PS], d[DM_PT]
-    floor = d[DM_G_FLOOR] * (ps - pt)
+    least = d[DM_G_FLOOR] * (ps - pt)
     if extend:
-        r1 = math.sqrt(max(ps - p1, floor))
-        r2 = math.sqrt(max(p2 - pt, floor))
+        r1 = math.sqrt(max(ps - p1, least))
+        r2 = math.sqrt(max(p2 - pt, least))
     else:
-        r1 = math.sqrt(max(p1 - pt, floor))
-        r2 = math.sqrt(max(ps - p2, floor))
+        r1 = math.sqrt(max(p1 - pt, least))
+        r2 = math.sqrt(max(ps - p2, least))
     return d[DM_BULK] * d[DM_KFLOW] * (d[DM_A1] * r1 / cap_volume(x, d)
                                        + d[DM_M] * d[DM_A2] * r2 / rod_volume(x, d))
 

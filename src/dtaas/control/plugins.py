@@ -13,7 +13,7 @@ A plugin comes in one of two forms (docs/plugins.md):
 Both run behind the built-in safety guard (:func:`dtaas.control.kernel.guard`): a bad
 sample never reaches the law, and a command that is not finite is a fault (0 V), never a
 valve command. A controller is named by a built-in name (``pid``, ``smc``, ``asmc``,
-``adrc``), by its name in the entry-point group ``dtaas.controllers`` of an installed
+``adrc``, ``arc``), by its name in the entry-point group ``dtaas.controllers`` of an installed
 package, or as ``module:attribute`` or ``path/to/file.py:attribute``; :func:`resolve` finds
 it, and remembers it by its ``name`` for the rest of the process (:func:`registered_refs`
 carries that to worker processes).
