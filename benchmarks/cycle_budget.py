@@ -25,6 +25,7 @@ import numpy as np
 
 from dtaas import Params
 from dtaas.control.gains import load_gains
+from dtaas.control.layout import KINDS
 from dtaas.export import exported_law, header, write_export
 from dtaas.export.st import block_name, structured_text
 from dtaas.export.st_runner import StProgram
@@ -134,7 +135,7 @@ def main() -> None:
     print(f"{'controller':10} {'nodes':>5} {'float':>6} {'int':>5} {'EXP':>4} {'calls':>5} "
           f"{'1 cyl [us]':>10} {'2 cyl [% of 1 ms]':>17}")
     with tempfile.TemporaryDirectory() as tmp:
-        for controller in ("pid", "smc", "asmc"):
+        for controller in KINDS:
             law = exported_law(controller, load_gains("tuned"))
             text = structured_text(law, header(law, "plc", "nominal"))
             program = StProgram.parse(text)

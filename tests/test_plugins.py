@@ -234,7 +234,7 @@ def test_entry_point_plugins_are_found_by_name_and_listed(installed, capsys):
     assert main(["controllers"]) == 1                  # one entry point is broken
     out = capsys.readouterr().out
     assert "pressure-pid     compiled" in out and "python-pid       python" in out
-    assert "k_dpf = 0.5 V/MPa" in out and "tuned in [0, 5]" in out
+    assert "k_dpf = 0.1 V/MPa" in out and "tuned in [0, 5]" in out
     assert "misnamed         BROKEN" in out and "the entry point must carry" in out
 
 
@@ -253,10 +253,27 @@ def test_faults_and_report_take_plugins(tmp_path, capsys):
     assert table.count("python-pid") == 8
 
 
-def test_margins_refuses_a_plugin_in_one_line(tmp_path, capsys):
-    assert main(["margins", "--controllers", f"pid,{COMPILED}", "--out",
+def test_margins_refuses_a_python_plugin_in_one_line(tmp_path, capsys):
+    assert main(["margins", "--controllers", f"pid,{PYTHON}", "--out",
                  str(tmp_path / "m")]) == 2
-    _the_error(capsys.readouterr().err, "needs a law's linear model")
+    _the_error(capsys.readouterr().err, "'python-pid' is a Python plugin; margins linearises")
+
+
+def test_a_compiled_plugins_margins_come_from_its_linearised_law(tmp_path):
+    """With its feedback off the plugin's loops are the built-in PID's; the dynamic pressure
+    feedback damps the load resonance: the worst gain margin rises (active damping)."""
+    from dtaas.tuning import design_margins
+    spec = plugins.resolve(COMPILED)
+    pid = design_margins("pid", load_gains("paper").values["pid"])[0]
+    off = design_margins("pressure-pid", {**spec.defaults(), "k_dpf": 0.0})[0]
+    on = design_margins("pressure-pid", spec.defaults())[0]
+    assert off.gain_margin_db == pytest.approx(pid.gain_margin_db, abs=0.01)
+    assert off.phase_margin_deg == pytest.approx(pid.phase_margin_deg, abs=0.01)
+    assert on.stable and on.gain_margin_db > pid.gain_margin_db + 2.0
+    assert main(["margins", "--controllers", COMPILED, "--out", str(tmp_path / "m")]) == 0
+    doc = json.loads((tmp_path / "m" / "margins.json").read_text())
+    assert len(doc["controllers"]["pressure-pid"]) == 8
+    assert (tmp_path / "m" / "bode-pressure-pid.png").is_file()
 
 
 # --- tuned by the same method ------------------------------------------------------------
@@ -266,13 +283,21 @@ PAPER_PID = {"kp": 0.19, "ki": 0.15, "kd": 0.003, "velocity_feedforward": 0.0}
 
 @pytest.mark.parametrize("ref, extra", [(COMPILED, {"k_dpf": 0.0, "tau_p": 0.05}),
                                         (PYTHON, {})])
-def test_a_plugin_is_judged_by_the_tunings_runs_without_margins(ref, extra):
+def test_a_plugin_is_judged_by_the_tunings_runs_and_margins(ref, extra):
+    """The paper PID as a plugin costs what the built-in costs: the same runs, and for the
+    compiled form the same margins (a Python law cannot be linearised: no margins)."""
     from dtaas.tuning import evaluate
-    name = plugins.resolve(ref).name
-    ours, builtin = evaluate(name, {**PAPER_PID, **extra}), evaluate("pid", PAPER_PID, full=True)
-    assert math.isnan(ours.margins.phase_margin_deg) and ours.simulated
-    assert ours.mae_mm == builtin.mae_mm and ours.detuned == builtin.detuned
-    assert not any("margin" in v for v in ours.violations)
+    spec = plugins.resolve(ref)
+    ours = evaluate(spec.name, {**PAPER_PID, **extra}, full=True)
+    builtin = evaluate("pid", PAPER_PID, full=True)
+    assert ours.simulated and ours.mae_mm == builtin.mae_mm and ours.detuned == builtin.detuned
+    if spec.form == "python":
+        assert math.isnan(ours.margins.phase_margin_deg)
+        assert not any("margin" in v for v in ours.violations)
+    else:
+        assert ours.margins.gain_margin_db == pytest.approx(builtin.margins.gain_margin_db,
+                                                            abs=0.01)
+        assert ours.violations == pytest.approx(builtin.violations, rel=1e-6)
 
 
 def test_a_plugin_is_tuned_within_its_declared_bounds_and_written_to_the_gain_file(tmp_path):
@@ -289,5 +314,5 @@ def test_a_plugin_is_tuned_within_its_declared_bounds_and_written_to_the_gain_fi
     assert "k_dpf = " in text and "# V/MPa (tuned)" in text
     assert "derivative_filter = 0.01    # s (fixed)" in text
     assert "kp = 0.19                   # V/mm (fixed)" in text     # the built-in PID: not tuned
-    assert "pressure-pid: margins not checked" in text
+    assert "pressure-pid: PM " in text                  # a compiled law: its margins
     assert load_gains(path).values["pressure-pid"] == x

@@ -19,7 +19,7 @@ import click
 from ._numba_cache import loop_is_compiled
 from .control.gains import load_gains
 from .control.layout import KINDS
-from .control.plugins import PluginError, compiled_update, resolve_all
+from .control.plugins import PluginError, compiled_update, resolve, resolve_all
 from .batch import DRAWS
 from .errors import InputError, SimulationError
 from .experiment import (CONTROLLERS, FAULT_MEANING, Inputs, OutputFolder,
@@ -391,12 +391,6 @@ def _controller_list(text: str, built_in_only: str | None = None) -> list[str]:
     if not names:
         raise InputError(f"--controllers {text!r}: no controller; allowed: "
                          f"{', '.join(KINDS)} or a plugin (dtaas controllers)")
-    if built_in_only:
-        unknown = [c for c in names if c not in KINDS]
-        if unknown:
-            raise InputError(f"--controllers {text!r}: unknown controller {unknown[0]!r}; "
-                             f"allowed: {', '.join(KINDS)} ({built_in_only} needs a law's "
-                             f"linear model, which plugins do not declare)")
     try:
         specs = resolve_all(names)
         for spec in specs:
@@ -404,6 +398,11 @@ def _controller_list(text: str, built_in_only: str | None = None) -> list[str]:
                 compiled_update(spec)          # a law numba cannot compile fails here
     except PluginError as err:
         raise PluginError(f"--controllers {text!r}: {err}") from None
+    python = [s.name for s in specs if s.form == "python"]
+    if built_in_only and python:
+        raise InputError(f"--controllers {text!r}: {python[0]!r} is a Python plugin; "
+                         f"{built_in_only} linearises the law, which needs a built-in or a "
+                         f"compiled one")
     return [s.name for s in specs]
 
 
@@ -525,7 +524,8 @@ def margins(controllers: str, design_file, out: Path, params_file, gains: str,
     with folder as stage:
         for c in names:
             _progress(f"linearising the {c.upper()} loops ...")
-            rows = margin_rows(c, gain_set.values[c], plant, design)
+            values = gain_set.values.get(c) or resolve(c).defaults()
+            rows = margin_rows(c, values, plant, design)
             doc["controllers"][c] = rows
             click.echo(f"\n{c.upper()}, {described}\n")
             click.echo(text_table(
@@ -536,8 +536,8 @@ def margins(controllers: str, design_file, out: Path, params_file, gains: str,
                   fmt(r["phase_crossover_rad_s"]), "yes" if r["stable"] else "NO",
                   "yes" if r["meets"] else "NO"] for r in rows]))
             title = f" ({described})"
-            save(bode_figure(c, gain_set.values[c], plant, design, title), stage / f"bode-{c}.png")
-            save(nyquist_figure(c, gain_set.values[c], plant, design, title),
+            save(bode_figure(c, values, plant, design, title), stage / f"bode-{c}.png")
+            save(nyquist_figure(c, values, plant, design, title),
                  stage / f"nyquist-{c}.png")
         (stage / "margins.json").write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
     click.echo(f"\n(PM >= {PM_MIN_DEG:g} deg at the first crossover, GM >= {GM_MIN_DB:g} dB at "

@@ -27,69 +27,88 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
 from .control.design import pack_design
 from .control.gains import GainSet, load_gains
-from .control.kernel import controller_step
-from .control.layout import G_TRACK_LIMIT, G_WATCHDOG, KINDS, N_STATE as N_LAW, S_U
+from .control.kernel import controller_step, plugin_step
+from .control.layout import G_TRACK_LIMIT, G_WATCHDOG, N_STATE as N_LAW, S_U
+from .control.plugins import compiled_update, resolve
+from .errors import InputError
 from .linear import (STABILITY_TOLERANCE, LoopMargins, OperatingPoint, _plant_data,
                      margins_from_response, _response)
 from .params import Params
 from .plant.layout import N_CYL_STATE, P1, P2, X
 
-NUMERIC_LAWS = ("arc",)   # the built-in laws whose margins are computed here
+NUMERIC_LAWS = ("arc",)   # the built-in laws whose margins are computed here (and plugins)
 SETTLE_S = 2.0            # s the law runs on the operating point before it is linearised
 STEPS = (1.0e-7, 10.0, 10.0)   # central-difference steps of x [m], p1, p2 [Pa]
 RELATIVE_STEP = 1.0e-6    # of a state entry (at least its absolute floor below)
 ABSOLUTE_STEP = 1.0e-9
 
 
-def _vectors(controller: str, values: dict[str, Any], params: Params, design: Params
-             ) -> tuple[int, np.ndarray, np.ndarray]:
-    gains = GainSet("linearised", {**load_gains("paper").values, controller: dict(values)})
-    g = gains.vector(controller, dataclasses.replace(design, simulation=params.simulation))
+def is_numeric(controller: str) -> bool:
+    """Whether a law's margins come from this module: :data:`NUMERIC_LAWS` and every
+    compiled plugin."""
+    return controller in NUMERIC_LAWS or resolve(controller).form == "compiled"
+
+
+def _stepper(controller: str, values: dict[str, Any], params: Params, design: Params
+             ) -> tuple[int, Callable[..., float]]:
+    """The size of the law's state and its step ``(state, x, p1, p2, xr, vr) -> u`` [V]
+    (in place), for a built-in law or a compiled plugin (its state after the guard's)."""
+    spec = resolve(controller)
+    base = load_gains("paper").values
+    gains = GainSet("linearised", {**base, spec.name: dict(values)})
+    g = gains.vector(spec.name, dataclasses.replace(design, simulation=params.simulation))
     g[G_WATCHDOG] = g[G_TRACK_LIMIT] = 0.0            # supervision off: small signals only
-    return KINDS[controller], g, pack_design(design)
+    d, ts = pack_design(design), params.simulation.sample_time
+    if spec.form == "built-in":
+        return N_LAW, lambda s, x, p1, p2, xr, vr: controller_step(
+            spec.kind, s, g, d, x, p1, p2, xr, vr, ts)
+    if spec.form != "compiled":
+        raise InputError(f"controller {spec.name!r} is a Python plugin: its margins need a "
+                         f"compiled law (dtaas.control.plugins.CompiledLaw)")
+    law, law_gains = compiled_update(spec), gains.law_gains(spec)
 
-
-def _settled(kind: int, g: np.ndarray, d: np.ndarray, y: tuple[float, float, float],
-             speed: float, ts: float) -> np.ndarray:
-    """The law's state after :data:`SETTLE_S` on the rod at (or moving through) ``y``."""
-    st = np.zeros(N_LAW)
-    n = int(round(SETTLE_S / ts))
-    for k in range(n + 1):
-        x = y[0] + speed * (k - n) * ts
-        controller_step(kind, st, g, d, x, y[1], y[2], x, speed, ts)
-    return st
+    def step(s, x, p1, p2, xr, vr):
+        guard_state, law_state = s[:N_LAW].copy(), s[N_LAW:].copy()
+        u = plugin_step(law, guard_state, law_state, g, law_gains, d, x, p1, p2, xr, vr, ts)
+        s[:N_LAW], s[N_LAW:] = guard_state, law_state
+        return u
+    return N_LAW + spec.n_state, step
 
 
 def law_jacobians(controller: str, values: dict[str, Any], params: Params,
                   op: OperatingPoint, cylinder: int, design: Params | None = None
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """``(A, B, C, D)`` of the law of ``cylinder`` at ``op``: discrete, from its measured
-    ``x, p1, p2`` [m, Pa, Pa] to the opening it demands [fraction of full], on the state
-    entries that matter (module docstring)."""
+    """``(A, B, C, D)`` of the law of ``cylinder`` at ``op`` (a built-in law or a compiled
+    plugin): discrete, from its measured ``x, p1, p2`` [m, Pa, Pa] to the opening it demands
+    [fraction of full], on the state entries that matter (module docstring)."""
     design = design or params
-    inverse = bool(values.get("dead_zone_compensation", False))
+    inverse = resolve(controller).form == "built-in" and bool(
+        values.get("dead_zone_compensation", False))
     slope = design.valve.slope_upper if op.direction == "extend" else design.valve.slope_lower
     ts = params.simulation.sample_time
-    kind, g, d = _vectors(controller, values, params, design)
+    n, law_step = _stepper(controller, values, params, design)
     o = cylinder * N_CYL_STATE
     y0 = (op.state[o + X], op.state[o + P1], op.state[o + P2])
     speed = op.speed if op.cylinder == cylinder else 0.0
-    s0 = _settled(kind, g, d, y0, speed, ts)
+    s0 = np.zeros(n)                    # settled on the operating point
+    steps = int(round(SETTLE_S / ts))
+    for k in range(steps + 1):
+        x = y0[0] + speed * (k - steps) * ts
+        law_step(s0, x, y0[1], y0[2], x, speed)
     x_ref = y0[0] + speed * ts          # the reference one sample on, as in the settling run
 
     def step(s: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, float]:
         s = s.copy()
-        u = controller_step(kind, s, g, d, y[0], y[1], y[2], x_ref, speed, ts)
+        u = law_step(s, y[0], y[1], y[2], x_ref, speed)
         return s, (s[S_U] if inverse else u * slope)
 
     y_next = np.array([y0[0] + speed * ts, y0[1], y0[2]])
-    n = N_LAW
     a, c = np.zeros((n, n)), np.zeros((1, n))
     b, dd = np.zeros((n, 3)), np.zeros((1, 3))
     for j in range(n):
@@ -205,5 +224,5 @@ def _closed_loop(ap: np.ndarray, bp: np.ndarray, cp: np.ndarray,
     return out
 
 
-__all__ = ["NUMERIC_LAWS", "SETTLE_S", "law_jacobians", "numeric_loop_response",
+__all__ = ["NUMERIC_LAWS", "SETTLE_S", "is_numeric", "law_jacobians", "numeric_loop_response",
            "numeric_margins"]

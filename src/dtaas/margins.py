@@ -21,7 +21,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 from .linear import frequency_grid, loop_transfer, operating_points  # noqa: E402
-from .linear_law import NUMERIC_LAWS, numeric_loop_response  # noqa: E402
+from .linear_law import is_numeric, numeric_loop_response  # noqa: E402
 from .params import Params  # noqa: E402
 from .tuning import GM_MIN_DB, PM_MIN_DEG, design_margins  # noqa: E402
 
@@ -56,7 +56,7 @@ def margin_rows(controller: str, values: dict[str, Any], plant: Params,
 def _responses(controller: str, values: dict[str, Any], plant: Params,
                design: Params | None) -> list[tuple[str, control.FrequencyResponseData]]:
     omega = frequency_grid(plant.simulation.sample_time, FIGURE_POINTS)
-    if controller in NUMERIC_LAWS:
+    if is_numeric(controller):
         return [(op.name, control.frd(*reversed(numeric_loop_response(
             controller, values, plant, op, design=design))))
             for op in operating_points(plant)]

@@ -154,7 +154,7 @@ def header_lines(budget: int, seed: int, verification: dict[str, Verification],
         m = v.evaluation.margins
         margins = (f"PM {m.phase_margin_deg:.1f} deg, GM {m.gain_margin_db:.1f} dB, crossover "
                    f"{m.crossover_rad_s:.1f} rad/s" if v.per_point else
-                   "margins not checked (a plugin declares no linear model)")
+                   "margins not checked (a Python plugin cannot be linearised)")
         lines.append(f"  {c}: {margins}, max chattering "
                      f"{max(max(p) for p in v.evaluation.chattering_v.values()):.4f} V, "
                      f"constraints {'met' if v.evaluation.feasible else 'VIOLATED'}")

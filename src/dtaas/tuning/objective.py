@@ -17,7 +17,7 @@ from ..control.plugins import resolve
 from ..limit_cycle import limit_cycle
 from ..linear import (LoopMargins, OperatingPoint, dead_zone_composite_gain_range, fast_margins,
                       operating_points, surface_slopes)
-from ..linear_law import NUMERIC_LAWS, numeric_margins
+from ..linear_law import is_numeric, numeric_margins
 from ..params import Params
 from ..plant.layout import N_CYL_STATE, V, X
 from ..scenario import Scenario
@@ -41,7 +41,7 @@ class PointMargins:
     margins: LoopMargins
 
 
-# a plugin declares no linear model: its margins are not known, and not constrained
+# a Python plugin's law cannot be linearised: its margins are not known, and not constrained
 NOT_CHECKED = LoopMargins(stable=True, phase_margin_deg=math.nan, gain_margin_db=math.nan,
                           crossover_rad_s=math.nan, phase_crossover_rad_s=math.nan,
                           max_pole_radius=math.nan)
@@ -61,25 +61,27 @@ def design_margins(controller: str, values: dict[str, Any], params: Params | Non
     composite's slope peaks. Checking the two ends covers the gains between them as long as
     the loop is stable on an interval of gains that holds both (an assumption, not checked
     point by point). ``params`` is the plant, ``design`` what the laws believe (default: the
-    plant). A plugin's margins are :data:`NOT_CHECKED` (NaN: it declares no linear model),
-    with no loops.
+    plant). A compiled plugin's loops are those of its numerically linearised law
+    (:mod:`dtaas.linear_law`), at composite gain 1 (its own handling of the dead zone is not
+    known); a Python plugin's margins are :data:`NOT_CHECKED` (NaN), with no loops.
     """
     params = params or Params()
-    if resolve(controller).form != "built-in":
+    form = resolve(controller).form
+    if form == "python":
         return NOT_CHECKED, []
     ops = operating_points(params)
     _, k_max = (dead_zone_composite_gain_range(values, params, design)
                 if controller in ("asmc", "adrc", "arc") else (1.0, 1.0))
     gains = (1.0, k_max) if k_max > 1.0 else (1.0,)
-    if controller in ("pid", "adrc", "arc"):        # no reaching terms: one linear law
-        slopes = [(None, None)]
-    else:
+    if controller in ("smc", "asmc"):       # the reaching terms' slopes over |s|
         fastest = max(op.design_speed for op in ops)
         slopes = surface_slopes(controller, values, fastest, n=SURFACE_POINTS)
+    else:                                   # no reaching terms: one linear law
+        slopes = [(None, None)]
     # a loop is set by its point, composite gain and slope: several |s| with the same slope
     # (the SMC's two, inside and outside the layer) share one computation
     loops = {key: (numeric_margins(controller, values, params, key[0], key[1], design)
-                   if controller in NUMERIC_LAWS else
+                   if is_numeric(controller) else
                    fast_margins(controller, values, params, key[0], key[2], key[1], design))
              for key in dict.fromkeys((op, kg, k) for op in ops for kg in gains
                                       for _, k in slopes)}
