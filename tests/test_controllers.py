@@ -105,17 +105,17 @@ def _rbf_gains(**changes):
 def test_rbf_grows_where_no_node_covers_the_input_and_respects_the_cap():
     g = _rbf_gains(G_MAX_NODES=3, G_ADD_DIST=0.6, G_ADD_SURFACE=5e-4)
     st_ = np.zeros(N_STATE)
-    rbf_step(st_, g, 0.0, 0.0, 0.0, 0.0, TS, True)
+    rbf_step(st_, g, 0.0, 0.0, 0.0, 0.0, TS, True, 0.0)
     assert st_[S_NODES] == 1                       # the first sample always seeds a node
-    rbf_step(st_, g, 0.1, 0.0, 0.0, 1.0, TS, True)  # near the first node: no growth
+    rbf_step(st_, g, 0.1, 0.0, 0.0, 1.0, TS, True, 0.0)  # near the first node: no growth
     assert st_[S_NODES] == 1
-    rbf_step(st_, g, 2.0, 0.0, 0.0, 1e-5, TS, True)  # far, but |s| below add_surface
+    rbf_step(st_, g, 2.0, 0.0, 0.0, 1e-5, TS, True, 0.0)  # far, but |s| below add_surface
     assert st_[S_NODES] == 1
-    rbf_step(st_, g, 2.0, 0.0, 0.0, 1e-3, TS, True)  # far and |s| large: grows
+    rbf_step(st_, g, 2.0, 0.0, 0.0, 1e-3, TS, True, 0.0)  # far and |s| large: grows
     assert st_[S_NODES] == 2
     assert st_[S_CENTRES + RBF_DIM] == pytest.approx(2.0)
-    rbf_step(st_, g, -2.0, 0.0, 0.0, 1e-3, TS, True)
-    rbf_step(st_, g, 0.0, 3.0, 0.0, 1e-3, TS, True)  # cap of 3 reached
+    rbf_step(st_, g, -2.0, 0.0, 0.0, 1e-3, TS, True, 0.0)
+    rbf_step(st_, g, 0.0, 3.0, 0.0, 1e-3, TS, True, 0.0)  # cap of 3 reached
     assert st_[S_NODES] == 3
 
 
@@ -126,11 +126,11 @@ def test_rbf_merges_close_centres_into_their_mean_and_sums_weights():
     st_[S_CENTRES:S_CENTRES + 3] = [0.0, 0.0, 0.0]
     st_[S_CENTRES + 3:S_CENTRES + 6] = [0.2, 0.0, 0.0]
     st_[S_WEIGHTS], st_[S_WEIGHTS + 1] = 0.01, 0.03
-    f_before = rbf_step(st_, g, 0.1, 0.0, 0.0, 0.0, TS, False)
+    f_before = rbf_step(st_, g, 0.1, 0.0, 0.0, 0.0, TS, False, 0.0)
     assert st_[S_NODES] == 1
     assert st_[S_CENTRES] == pytest.approx(0.1)
     assert st_[S_WEIGHTS] == pytest.approx(0.04)
-    f_after = rbf_step(st_, g, 0.1, 0.0, 0.0, 0.0, TS, False)
+    f_after = rbf_step(st_, g, 0.1, 0.0, 0.0, 0.0, TS, False, 0.0)
     # both old nodes were 0.1 from the input; the merged one sits on it: the output moves
     # only by the Gaussian factor exp(-0.1^2 / (2 b^2)) of the width b = 0.6
     assert f_after * math.exp(-0.01 / (2 * 0.36)) == pytest.approx(f_before, rel=1e-12)
@@ -173,7 +173,7 @@ def test_rbf_network_matches_the_plain_algorithm_through_growth_and_merges():
         z = np.clip(z + rng.normal(0.0, 0.08, 3), -1.0, 1.0)
         s = float(rng.normal(0.0, 1e-3))
         f_plain, n_plain, close = _reference_network_step(st_, g, z, s, TS)
-        f_hat = rbf_step(st_, g, z[0], z[1], z[2], s, TS, True)
+        f_hat = rbf_step(st_, g, z[0], z[1], z[2], s, TS, True, 0.0)
         assert f_hat == pytest.approx(f_plain, rel=1e-12, abs=1e-300)
         if close:
             merges += 1

@@ -37,7 +37,9 @@ CONTROLLERS = tuple(KINDS)        # the paper's three and the ADRC baseline
 GAINS = ("paper", "tuned")
 SCENARIOS = tuple(builtin_names("scenarios")) + tuple(builtin_names("faults"))
 MERGING = str(Path(__file__).parent / "data" / "merging-gains.toml")
-CASES = [(c, g) for c in CONTROLLERS for g in GAINS] + [("asmc", MERGING)]
+COMPOSITE = str(Path(__file__).parent / "data" / "composite-gains.toml")
+CASES = ([(c, g) for c in CONTROLLERS for g in GAINS]
+         + [("asmc", MERGING), ("asmc", COMPOSITE)])
 
 
 def sweep_inputs():

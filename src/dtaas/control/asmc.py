@@ -8,8 +8,10 @@ from numba import njit
 
 from .common import integrate_allowed, opening_command, sat
 from .design import drift_speed, filter_pressures, full_opening_speed
-from .layout import (DM_N, DM_PS, G_ALPHA, G_BETA, G_E_SCALE, G_EPS, G_K1, G_K2, G_K3, G_PHI,
-                     G_USE_RBF, G_V_SCALE, S_DHAT, S_INTEG, S_P1_FILT, S_P2_FILT, S_SURFACE, S_U)
+from .layout import (DM_KVR, DM_KVS, DM_N, DM_PS, DM_UVR, DM_UVS, G_ALPHA, G_BETA, G_E_SCALE,
+                     G_EPS, G_K1, G_K2, G_K3, G_PHI, G_PRED_FILTER, G_PRED_GAIN, G_USE_RBF,
+                     G_V_SCALE, S_DFILT, S_DHAT, S_INTEG, S_LAST_U, S_MODEL_FILT, S_P1_FILT,
+                     S_P2_FILT, S_STARTED, S_SURFACE, S_U, S_XPREV)
 from .rbf import rbf_step
 
 
@@ -25,7 +27,13 @@ def asmc_update(st: np.ndarray, g: np.ndarray, d: np.ndarray, x: float, p1: floa
     from the dead-zone inverse (eqs. 12-14 corrected). The design model (``f``, ``g`` and the
     observer's load-pressure input) sees the filtered measured pressures.
     Units (SI): k1, k3 [1/s], eps [m^(1-alpha)/s], k2 [1/(m^beta s)], phi [m].
+    With ``prediction_gain`` > 0 the weights also follow the prediction error
+    (:func:`prediction_error`, composite adaptation).
     """
+    if st[S_STARTED] == 0.0:
+        st[S_XPREV] = x
+        st[S_DFILT] = 0.0
+        st[S_MODEL_FILT] = 0.0
     filter_pressures(st, g, p1, p2, dt)
     p1f, p2f = st[S_P1_FILT], st[S_P2_FILT]
     e = x - xr
@@ -40,8 +48,11 @@ def asmc_update(st: np.ndarray, g: np.ndarray, d: np.ndarray, x: float, p1: floa
     f_hat = 0.0
     if g[G_USE_RBF] != 0.0:
         z_p = (p1f - d[DM_N] * p2f) / d[DM_PS]
+        pred = 0.0
+        if g[G_PRED_GAIN] != 0.0:
+            pred = g[G_PRED_GAIN] * prediction_error(st, g, d, x, p1f, p2f, dt)
         f_hat = rbf_step(st, g, e / g[G_E_SCALE], vr / g[G_V_SCALE], z_p, s, dt,
-                         abs(st[S_U]) < 1.0)
+                         abs(st[S_U]) < 1.0, pred)
     st[S_DHAT] = f_hat
     v_d = v_known - f_hat
     extend = v_d >= 0.0
@@ -52,3 +63,29 @@ def asmc_update(st: np.ndarray, g: np.ndarray, d: np.ndarray, x: float, p1: floa
     st[S_SURFACE] = s
     xv_c = sat(xv_d)
     return opening_command(xv_c, extend, g, d)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def prediction_error(st: np.ndarray, g: np.ndarray, d: np.ndarray, x: float, p1f: float,
+                     p2f: float, dt: float) -> float:
+    """Composite adaptation (Slotine and Li, 1989): the measured rod speed minus the design
+    model's under the command the valve holds now [m/s], both through the same first-order
+    filter (``prediction_filter`` [s], backward Euler).
+
+    The model speed is ``f + g xv + f1_hat`` with ``xv`` the design dead zone's output for the
+    previous command (the guard's, held over this sample), so an opening the dead-zone
+    inverse swallows predicts no motion; ``f1_hat`` is the previous sample's estimate.
+    """
+    u = st[S_LAST_U]
+    xv = 0.0
+    if u > d[DM_UVS]:
+        xv = (u - d[DM_UVS]) * d[DM_KVS]
+    elif u < d[DM_UVR]:
+        xv = (u - d[DM_UVR]) * d[DM_KVR]
+    model = drift_speed(p1f, p2f, d) + xv * full_opening_speed(p1f, p2f, xv >= 0.0, d) \
+        + st[S_DHAT]
+    a = dt / (g[G_PRED_FILTER] + dt)
+    st[S_DFILT] += a * ((x - st[S_XPREV]) / dt - st[S_DFILT])
+    st[S_XPREV] = x
+    st[S_MODEL_FILT] += a * (model - st[S_MODEL_FILT])
+    return st[S_DFILT] - st[S_MODEL_FILT]

@@ -24,6 +24,7 @@ from ..params import Params, check_texts, finite_number, read_toml, shown, shown
 from .kernel import STALE_OPEN_MARGIN
 from .plugins import ControllerSpec, is_known, resolve
 from .layout import (G_ADD_DIST, G_ADD_SURFACE, G_ALPHA, G_FORCE_FILTER, G_GAMMA_LOAD,
+                     G_PRED_FILTER, G_PRED_GAIN,
                      G_VELOCITY_FILTER, G_BETA, G_CENTRE_RATE, G_DZ_WIDTH,
                      G_E_SCALE, G_EPS, G_GAMMA, G_K1, G_K2, G_K3, G_KD, G_KFF, G_KI, G_KP,
                      G_MAX_NODES, G_MERGE_DIST, G_OMEGA_C, G_OMEGA_O, G_P_FILTER, G_P_MAX, G_PHI,
@@ -114,6 +115,12 @@ SCHEMA: dict[str, dict[str, Gain]] = {
         "dead_zone_compensation": Gain(G_USE_DZ, "-", 1.0, "use the dead-zone inverse",
                                        boolean=True),
         "observer": Gain(G_USE_RBF, "-", 1.0, "use the RBF observer", boolean=True),
+        "prediction_gain": Gain(G_PRED_GAIN, "1/s", 1.0, "composite adaptation: rate of the "
+                                "weights per m/s of prediction error, the measured speed "
+                                "minus the design model's (0: the paper's law)",
+                                lo_closed=True),
+        "prediction_filter": Gain(G_PRED_FILTER, "s", 1.0, "time constant of the filter of "
+                                  "both speeds in the prediction error"),
     },
     "adrc": {
         "omega_c": Gain(G_OMEGA_C, "rad/s", 1.0, "closed-loop bandwidth of the position loop"),

@@ -18,6 +18,9 @@ KINDS = {"pid": PID, "smc": SMC, "asmc": ASMC, "adrc": ADRC, "arc": ARC}
 # and its previous spool opening [-] S_U, as the ASMC's estimate and desired opening
 # ARC: S_FORCE_FILT the filtered desired force [N], S_VR_PREV the previous reference velocity
 # [m/s], S_INTEG the load estimate [N], S_DFILT the rod velocity estimate [m/s]
+# ASMC with composite adaptation: S_DFILT the filtered measured rod speed, S_MODEL_FILT the
+# design model's speed under the held command, filtered alike [m/s]
+S_MODEL_FILT = S_FORCE_FILT
 RBF_MAX_NODES = 40
 RBF_DIM = 3                                    # network input: error, reference velocity, load p
 S_CENTRES = S_VR_PREV + 1                           # RBF_MAX_NODES x RBF_DIM centres
@@ -50,7 +53,9 @@ G_OMEGA_C, G_OMEGA_O = G0, G0 + 1
 # adaptation rate [N/m], the desired-force filter and the velocity filter [s]; the dead-zone
 # inverse in the ASMC's slots
 G_GAMMA_LOAD, G_FORCE_FILTER, G_VELOCITY_FILTER = G0 + 3, G0 + 4, G0 + 5
-N_GAINS = G0 + 21
+# ASMC composite adaptation: prediction-error gain [1/s] and the speed filter [s]
+G_PRED_GAIN, G_PRED_FILTER = G0 + 21, G0 + 22
+N_GAINS = G0 + 23
 
 # --- design model vector (nominal parameters only) ----------------------------------------------
 (DM_A1, DM_A2, DM_N, DM_M, DM_PS, DM_PT, DM_KFLOW, DM_KVR, DM_KVS, DM_UVR, DM_UVS, DM_ULIM,

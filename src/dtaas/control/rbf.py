@@ -48,11 +48,16 @@ def _remove(st: np.ndarray, j: int, n: int) -> None:
 
 @njit(cache=True, error_model="numpy", inline="always")
 def rbf_step(st: np.ndarray, g: np.ndarray, z0: float, z1: float, z2: float, s: float, dt: float,
-             adapt: bool) -> float:
-    """Estimate ``f1_hat`` [m/s] at input z, then grow, adapt, move and merge the network."""
+             adapt: bool, prediction: float) -> float:
+    """Estimate ``f1_hat`` [m/s] at input z, then grow, adapt, move and merge the network.
+
+    ``prediction`` [m/s^2]: the composite adaptation's term added to ``gamma s`` in the
+    weights' law (0: the paper's law)."""
     n = int(st[S_NODES])
     inv2b2 = 0.5 / (g[G_WIDTH] * g[G_WIDTH])
     gamma_s, sigma = g[G_GAMMA] * s, g[G_SIGMA]
+    if prediction != 0.0:
+        gamma_s += prediction
     # one pass over the nodes: the nearest centre, the output and the weight adaptation
     near = -1
     d2_near = d2_second = FAR           # squared distances from z: nearest, second nearest

@@ -61,7 +61,8 @@ def design_margins(controller: str, values: dict[str, Any], params: Params | Non
     composite's slope peaks. Checking the two ends covers the gains between them as long as
     the loop is stable on an interval of gains that holds both (an assumption, not checked
     point by point). ``params`` is the plant, ``design`` what the laws believe (default: the
-    plant). A compiled plugin's loops are those of its numerically linearised law
+    plant). An ASMC with composite adaptation (``prediction_gain`` > 0) is also taken as its
+    numerically linearised law (:mod:`dtaas.linear_law`), which holds the prediction path. A compiled plugin's loops are those of its numerically linearised law
     (:mod:`dtaas.linear_law`), at composite gain 1 (its own handling of the dead zone is not
     known); a Python plugin's margins are :data:`NOT_CHECKED` (NaN), with no loops.
     """
@@ -87,6 +88,12 @@ def design_margins(controller: str, values: dict[str, Any], params: Params | Non
                                       for _, k in slopes)}
     each = [PointMargins(op, kg, x, k, loops[op, kg, k])
             for op in ops for kg in gains for x, k in slopes]
+    if controller == "asmc" and values.get("prediction_gain", 0.0) > 0.0:
+        # the composite adaptation's speed path is not in the analytic model: the law
+        # linearised as it is, at every point and composite gain, counts as well
+        each += [PointMargins(op, kg, None, None,
+                              numeric_margins(controller, values, params, op, kg, design))
+                 for op in ops for kg in gains]
     at_one = [e.margins for e in each if e.composite_gain == 1.0]
     ms = [e.margins for e in each]
     worst = LoopMargins(stable=all(m.stable for m in ms),

@@ -76,6 +76,11 @@ VARIANTS: dict[str, tuple[str, dict[str, Any], tuple[str, ...]]] = {
     "asmc-no-observer": ("asmc", {"observer": False}, ("gamma",)),
     "asmc-no-dz-no-observer": ("asmc", {"dead_zone_compensation": False, "observer": False},
                                ("gamma", "dead_zone_width")),
+    "asmc-composite": ("asmc", {}, ()),
+}
+# Gains a variant tunes beyond its controller's SEARCH_SPACE (key, low, high, log)
+VARIANT_SPACE: dict[str, tuple[tuple[str, float, float, bool], ...]] = {
+    "asmc-composite": (("prediction_gain", 0.1, 100.0, True),),   # 1/s
 }
 
 
