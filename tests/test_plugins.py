@@ -175,7 +175,9 @@ def test_a_broken_plugin_ends_in_one_line_and_exit_code_2(body, attr, words, tmp
 ])
 def test_a_missing_plugin_ends_in_one_line(ref, words, tmp_path, capsys):
     assert main(["run", "step", "--controller", ref, "--out", str(tmp_path / "o")]) == 2
-    _the_error(capsys.readouterr().err, words)
+    err = capsys.readouterr().err
+    _the_error(err, words)
+    _the_error(err, f"--controller {ref!r}: ")          # the option the user gave
 
 
 def test_a_plugin_that_raises_stops_a_robustness_study_in_one_line(tmp_path, capsys):

@@ -182,7 +182,7 @@ def compare(scenario: str, out: Path | None, controller_names: str, fmt: str, de
 def run(scenario: str, controller: str, out: Path | None, fmt: str, design_file, plant_file,
         plant_map, params_file, gains: str, overwrite: bool) -> int:
     """Run one controller on SCENARIO (exit code 3 if it raised faults)."""
-    controller = _controller_list(controller)[0] if controller else None
+    controller = _controller_list(controller, option="--controller")[0] if controller else None
     return _compare(scenario, (controller,), out or (
         lambda run: Path("results") / f"{Path(scenario).stem}-{run[0]}"), params_file, gains,
         overwrite, fmt, design_file, plant_file, plant_map)
@@ -382,14 +382,16 @@ def _check_out_file(out: Path, overwrite: bool, *beside: Path) -> None:
                          f"writable")
 
 
-def _controller_list(text: str, built_in_only: str | None = None) -> list[str]:
+def _controller_list(text: str, built_in_only: str | None = None,
+                     option: str = "--controllers") -> list[str]:
     """``--controllers`` as a list of names: comma-separated built-in names, plugin names
     (entry points) or plugin references (``module:attribute``, ``file.py:attribute``), each
     resolved (:func:`dtaas.control.plugins.resolve`) and named once. ``built_in_only``: the
-    command that takes built-ins only, for the message."""
+    command that linearises the laws (no Python plugin), for the message; ``option``: the
+    option the text came from."""
     names = [c.strip() for c in text.split(",") if c.strip()]
     if not names:
-        raise InputError(f"--controllers {text!r}: no controller; allowed: "
+        raise InputError(f"{option} {text!r}: no controller; allowed: "
                          f"{', '.join(KINDS)} or a plugin (dtaas controllers)")
     try:
         specs = resolve_all(names)
@@ -397,10 +399,10 @@ def _controller_list(text: str, built_in_only: str | None = None) -> list[str]:
             if spec.form == "compiled":
                 compiled_update(spec)          # a law numba cannot compile fails here
     except PluginError as err:
-        raise PluginError(f"--controllers {text!r}: {err}") from None
+        raise PluginError(f"{option} {text!r}: {err}") from None
     python = [s.name for s in specs if s.form == "python"]
     if built_in_only and python:
-        raise InputError(f"--controllers {text!r}: {python[0]!r} is a Python plugin; "
+        raise InputError(f"{option} {text!r}: {python[0]!r} is a Python plugin; "
                          f"{built_in_only} linearises the law, which needs a built-in or a "
                          f"compiled one")
     return [s.name for s in specs]
