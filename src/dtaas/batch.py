@@ -31,7 +31,7 @@ from typing import Any, Callable, Iterable, NamedTuple, Sequence
 
 import numpy as np
 
-from .control.gains import BUILTIN, GainSet, load_gains
+from .control.gains import BUILTIN, GainSet, builtin_gains, load_gains
 from .control.plugins import PluginFailure, register, registered_refs
 from .errors import InputError
 from .limit_cycle import result_limit_cycle
@@ -161,11 +161,6 @@ def perturbed_params(base: Params | None = None,
 # --- running --------------------------------------------------------------------------------
 # Built-in scenarios and gain sets are package data: each process parses them once. Files
 # given by path are read for every job (they may change between two batches).
-@functools.lru_cache(maxsize=None)
-def _builtin_gains(name: str) -> GainSet:
-    return load_gains(name)
-
-
 @functools.lru_cache(maxsize=256)
 def _builtin_scenario(name: str, sample_time: float, spacing: float, stroke: float) -> Scenario:
     # load_scenario uses the plant only to check the stroke at the sample times
@@ -187,7 +182,7 @@ def _resolve_scenario(scenario: str | os.PathLike | Scenario, params: Params) ->
 def _resolve_gains(gains: str | os.PathLike | GainSet) -> GainSet:
     if isinstance(gains, GainSet):
         return gains
-    return _builtin_gains(str(gains)) if str(gains) in BUILTIN else load_gains(gains)
+    return builtin_gains(str(gains)) if str(gains) in BUILTIN else load_gains(gains)
 
 
 def run_job(job: Job | Sequence[Any], arrays: bool = False) -> dict[str, Any]:

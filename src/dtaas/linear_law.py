@@ -32,12 +32,12 @@ from typing import Any, Callable
 import numpy as np
 
 from .control.design import pack_design
-from .control.gains import GainSet, load_gains
+from .control.gains import GainSet, builtin_gains
 from .control.kernel import controller_step, plugin_step
 from .control.layout import G_TRACK_LIMIT, G_WATCHDOG, N_STATE as N_LAW, S_U
 from .control.plugins import compiled_update, resolve
 from .errors import InputError
-from .linear import (STABILITY_TOLERANCE, LoopMargins, OperatingPoint, _plant_data,
+from .linear import (STABILITY_TOLERANCE, LoopMargins, OperatingPoint, _key, _plant_data,
                      margins_from_response, _response)
 from .params import Params
 from .plant.layout import N_CYL_STATE, P1, P2, X
@@ -60,7 +60,7 @@ def _stepper(controller: str, values: dict[str, Any], params: Params, design: Pa
     """The size of the law's state and its step ``(state, x, p1, p2, xr, vr) -> u`` [V]
     (in place), for a built-in law or a compiled plugin (its state after the guard's)."""
     spec = resolve(controller)
-    base = load_gains("paper").values
+    base = builtin_gains("paper").values
     gains = GainSet("linearised", {**base, spec.name: dict(values)})
     g = gains.vector(spec.name, dataclasses.replace(design, simulation=params.simulation))
     g[G_WATCHDOG] = g[G_TRACK_LIMIT] = 0.0            # supervision off: small signals only
@@ -185,7 +185,7 @@ def _loop(controller: str, values: dict[str, Any], params: Params, op: Operating
              else (params.valve.slope_lower / design.valve.slope_lower))
     scale = composite_gain * ratio
     (ap, bp, cp, _), omega, z, pz = _plant_data(params, op)
-    key = tuple(sorted(values.items()))
+    key = _key(values)
     laws = [_law_model(controller, key, params, op, c, design) for c in (0, 1)]
     kz = np.stack([scale * _response(law, z)[:, 0, :] for law in laws])     # (2, nz, 3)
     return omega, _loop_response(pz, op.cylinder, kz), _closed_loop(ap, bp, cp, laws, scale)

@@ -10,6 +10,7 @@ choices that complete the paper.
 
 from __future__ import annotations
 
+import functools
 import math
 import tomllib
 from dataclasses import dataclass
@@ -60,6 +61,8 @@ _SURFACE = {
                             "chamber pressures the design gain g is evaluated on (0: "
                             "instantaneous, which cancels the valve's damping)", lo_closed=True),
 }
+_INVERSE_ON = Gain(G_USE_DZ, "-", 1.0, "use the dead-zone inverse", boolean=True)
+_INVERSE_WIDTH = Gain(G_DZ_WIDTH, "V", 1.0, "smoothing of the dead-zone inverse", lo_closed=True)
 SCHEMA: dict[str, dict[str, Gain]] = {
     "safety": {
         "watchdog_time": Gain(G_WATCHDOG, "s", "samples", "position and both pressures "
@@ -112,8 +115,7 @@ SCHEMA: dict[str, dict[str, Gain]] = {
         "max_nodes": Gain(G_MAX_NODES, "-", 1.0, f"cap on the node count "
                           f"(at most {RBF_MAX_NODES})", lo=1.0, lo_closed=True,
                           hi=RBF_MAX_NODES),
-        "dead_zone_compensation": Gain(G_USE_DZ, "-", 1.0, "use the dead-zone inverse",
-                                       boolean=True),
+        "dead_zone_compensation": _INVERSE_ON,
         "observer": Gain(G_USE_RBF, "-", 1.0, "use the RBF observer", boolean=True),
         "prediction_gain": Gain(G_PRED_GAIN, "1/s", 1.0, "composite adaptation: rate of the "
                                 "weights per m/s of prediction error, the measured speed "
@@ -130,8 +132,7 @@ SCHEMA: dict[str, dict[str, Gain]] = {
         "dead_zone_compensation": Gain(G_USE_DZ, "-", 1.0, "use the dead-zone inverse (off: "
                                        "the observer estimates the dead zone as disturbance)",
                                        boolean=True),
-        "dead_zone_width": Gain(G_DZ_WIDTH, "V", 1.0, "smoothing of the dead-zone inverse",
-                                lo_closed=True),
+        "dead_zone_width": _INVERSE_WIDTH,
     },
     "arc": {
         "k1": Gain(G_K1, "1/s", 1.0, "position loop gain: z2 = v - (vr - k1 z1)"),
@@ -144,10 +145,8 @@ SCHEMA: dict[str, dict[str, Gain]] = {
                              "filter whose rate stands for its derivative"),
         "velocity_filter": Gain(G_VELOCITY_FILTER, "s", 1.0, "time constant of the rod "
                                 "velocity's derivative filter", lo_closed=True),
-        "dead_zone_compensation": Gain(G_USE_DZ, "-", 1.0, "use the dead-zone inverse",
-                                       boolean=True),
-        "dead_zone_width": Gain(G_DZ_WIDTH, "V", 1.0, "smoothing of the dead-zone inverse",
-                                lo_closed=True),
+        "dead_zone_compensation": _INVERSE_ON,
+        "dead_zone_width": _INVERSE_WIDTH,
     },
 }
 BUILTIN = ("paper", "tuned")
@@ -267,6 +266,13 @@ def _check_gain(where: str, section: str, key: str, value: Any, spec: Gain) -> A
     return value
 
 
+@functools.lru_cache(maxsize=None)
+def builtin_gains(name: str) -> GainSet:
+    """A built-in gain set (``paper``, ``tuned``), read once per process and shared: callers
+    copy its ``values`` before changing them."""
+    return load_gains(name)
+
+
 def load_gains(name_or_path: str | Path = "paper") -> GainSet:
     """A built-in gain set by name (``paper``, ``tuned``: complete), or a TOML file with any
     subset of its tables and keys, the rest taken from ``paper``; named after the file stem."""
@@ -277,4 +283,4 @@ def load_gains(name_or_path: str | Path = "paper") -> GainSet:
     path = Path(name_or_path)
     return GainSet(path.stem, _validate(read_toml(path, "gain"),
                                         f"gain file {shown_name(path, 4096)}",
-                                        base=load_gains("paper").values))
+                                        base=builtin_gains("paper").values))

@@ -41,7 +41,7 @@ def gain_file_text(values: dict[str, dict[str, Any]], header: list[str],
     units = {section: {key: spec.unit for key, spec in schema.items()}
              for section, schema in SCHEMA.items()}
     units.update({name: {g.name: g.unit for g in resolve(name).gains} for name in values
-                  if name not in SCHEMA and name not in ("description", "method")})
+                  if name not in SCHEMA})
     for section, keys in units.items():
         lines.append(f"[{section}]")
         for key, unit in keys.items():
@@ -89,7 +89,7 @@ def write_tuned_set(path: str | Path, values: dict[str, dict[str, Any]], *, budg
     """Verify a tuned gain table and write it as a gain file whose header states the method,
     the constraints met and ``command``, the command that regenerates it; the keys of the
     ``tuned`` controllers are marked tuned, the others fixed."""
-    plugins = tuple(c for c in values if c not in SCHEMA and c not in ("description", "method"))
+    plugins = tuple(c for c in values if c not in SCHEMA)
     ver = verify(GainSet("tuned", values), (*CONTROLLERS, *plugins), seed=seed, params=params,
                  design=design)
     return write_gain_file(path, values, header_lines(budget, seed, ver, command),

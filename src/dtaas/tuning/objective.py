@@ -4,7 +4,6 @@ the runs on the tuning scenarios, the chattering, limit-cycle and detuned-plant 
 from __future__ import annotations
 
 import copy
-import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -12,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from ..control.design import pack_design
-from ..control.gains import GainSet, load_gains
+from ..control.gains import GainSet, builtin_gains
 from ..control.plugins import resolve
 from ..limit_cycle import limit_cycle
 from ..linear import (LoopMargins, OperatingPoint, dead_zone_composite_gain_range, fast_margins,
@@ -189,10 +188,9 @@ def run_summary(controller: str, gains: GainSet, scenario: Scenario, plant: Para
                       limit_cycle=(bool(cycling[0]), bool(cycling[1])))
 
 
-@functools.lru_cache(maxsize=1)
 def paper_set() -> GainSet:
     """The paper set, read once per process (the base of every candidate)."""
-    return load_gains("paper")
+    return builtin_gains("paper")
 
 
 def gain_values(controller: str, x: dict[str, float], base: GainSet | None = None,
