@@ -97,14 +97,14 @@ def tuned_documents():
 
 @pytest.mark.parametrize("cylinder", CYLINDERS)
 def test_tuned_gains_the_claims_of_paper_deviations_md(tuned_documents, cylinder):
-    """docs/paper-deviations.md reports, for the tuned set (margins on the truth model): the
-    paper's ranking is reversed on `target` and `target-disturbance` (PID < SMC < ASMC), and
-    the ASMC has the smallest error only on the front cylinder of `step-disturbance`."""
-    for name in ("target", "target-disturbance"):
+    """docs/paper-deviations.md reports, for the tuned set (margins on the truth model, the
+    drawn-plant check, the ASMC with composite adaptation): the ASMC has the smallest error
+    of the three on `step-disturbance` and `target-disturbance` (ASMC < PID < SMC), and the
+    PID on `target` (PID < ASMC < SMC), on both cylinders."""
+    for name, order in (("step-disturbance", ("asmc", "pid", "smc")),
+                        ("target-disturbance", ("asmc", "pid", "smc")),
+                        ("target", ("pid", "asmc", "smc"))):
         doc = tuned_documents[name]
         key = PRIMARY_KEYS[doc["controllers"]["asmc"]["primary"]]
-        pid, smc, asmc = (doc["controllers"][c][cylinder][key] for c in CONTROLLERS)
-        assert pid < smc < asmc, name
-    doc = tuned_documents["step-disturbance"]
-    pid, smc, asmc = (doc["controllers"][c][cylinder]["max_abs_error_mm"] for c in CONTROLLERS)
-    assert (asmc < min(pid, smc)) is (cylinder == "front")
+        values = {c: doc["controllers"][c][cylinder][key] for c in CONTROLLERS}
+        assert tuple(sorted(CONTROLLERS, key=values.get)) == order, (name, values)

@@ -161,7 +161,10 @@ def test_tuned_gains_meet_margins_on_the_truth_model(tuned, controller):
     elif controller in ("adrc", "arc"):             # ... at both ends of the composite
         assert len(each) == 16 and {e.composite_gain for e in each} - {1.0}
     else:                                           # and the |s| range up to saturation
-        assert len(each) > 16 and min(e.surface_mm for e in each) == 0.0
+        analytic = [e for e in each if e.surface_mm is not None]
+        assert len(analytic) > 16 and min(e.surface_mm for e in analytic) == 0.0
+    if tuned.values[controller].get("prediction_gain", 0.0) > 0.0:   # + the numeric law
+        assert len(each) - len(analytic) == 16
     assert worst.stable
     assert worst.phase_margin_deg >= T.PM_MIN_DEG
     assert worst.gain_margin_db >= T.GM_MIN_DB
@@ -177,6 +180,10 @@ def test_tuned_gains_pass_chattering_and_detuned_plant_checks(tuned, controller)
     for name, det in ev.detuned.items():
         assert det["finite"] and not det["fault"], name
         assert max(det["chattering_v"]) <= T.CHATTER_MAX_V, name
+    assert len(ev.drawn) == T.ROBUST_PLANTS * len(T.ROBUST_DRAWS) * len(T.ROBUST_SCENARIOS)
+    for run in ev.drawn:
+        assert not run["fault"] and not any(run["limit_cycle"])
+        assert max(run["chattering_v"]) <= T.ROBUST_CHATTER_MAX_V
 
 
 # ------------------------------------------------------------ the checks can fail
@@ -223,6 +230,33 @@ def test_detuned_check_rejects_a_loop_that_relies_on_the_nominal_plant():
         ev.violations
     det = ev.detuned["tune-step"]
     assert max(det["last_second_max_mm"]) > T.SETTLE_BAND_M * 1e3
+
+
+def test_drawn_plant_check_rejects_a_pid_the_load_resonance_destabilises():
+    """The PID shipped before the drawn-plant check (kp 0.838 V/mm) meets every check on
+    the tuned-for and the detuned plant, but on the softer, higher-gain drawn plants its loop
+    pushes the load resonance unstable and buzzes through the sine at over 0.1 V/sample."""
+    x = {"kp": 0.838, "ki": 8.97, "kd": 2.64e-05, "velocity_feedforward": 0.0373}
+    ev = T.evaluate("pid", x)
+    assert ev.simulated and ev.margins.meets(T.PM_MIN_DEG, T.GM_MIN_DB)
+    assert set(ev.violations) == {"drawn plants: chattering"}, ev.violations
+    loud = [r for r in ev.drawn if max(r["chattering_v"]) > T.ROBUST_CHATTER_MAX_V]
+    assert 0 < len(loud) < len(ev.drawn)
+
+
+def test_drawn_plants_come_from_the_tuning_seed_not_the_study_seed():
+    """12 plants per draw, from the tuning seed: not the plants the robustness study in the
+    docs judges the gains on (seed 0)."""
+    from dtaas.robustness import draw_plants
+    base = Params()
+    tuning = T.robust_params(base, T.DEFAULT_SEED)
+    assert len(tuning) == T.ROBUST_PLANTS * len(T.ROBUST_DRAWS)
+    study = draw_plants(base, 100, 0, "model") + draw_plants(base, 100, 0, "heavy-soft")
+    masses = {p.platform.mass for p in study}
+    assert not masses & {p.platform.mass for p in tuning}
+    heavy = tuning[T.ROBUST_PLANTS:]
+    assert all(p.platform.mass >= base.platform.mass for p in heavy)
+    assert all(p.fluid.bulk_modulus <= base.fluid.bulk_modulus for p in heavy)
 
 
 # ------------------------------------------------------------ scenarios, file writing
@@ -284,7 +318,7 @@ def test_tune_runs_its_budget_and_is_deterministic(monkeypatch):
 @pytest.mark.slow
 def test_the_regenerate_command_reproduces_the_shipped_gain_file(tmp_path):
     """The command in tuned.toml's header writes tuned.toml again, line for line but the
-    date and the output path (about 5 minutes on two cores)."""
+    date and the output path (about 21 minutes on two cores)."""
     import shlex
     from dtaas.cli import main
     text = resources.files("dtaas").joinpath("data", "gains", "tuned.toml").read_text("utf-8")

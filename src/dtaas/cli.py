@@ -201,7 +201,8 @@ def controllers(refs: tuple[str, ...]) -> int:
         if spec is None:
             click.echo(f"{name:16s} BROKEN   {problem}")
             continue
-        click.echo(f"{name:16s} {spec.form:9s}{spec.summary}  [{spec.origin}]")
+        joint = "joint policy of both cylinders (update(observation)): " if spec.joint else ""
+        click.echo(f"{name:16s} {spec.form:9s}{joint}{spec.summary}  [{spec.origin}]")
         for g in spec.gains:
             tuned = f"tuned in [{g.low:g}, {g.high:g}]{' (log)' if g.log else ''}" if g.tune \
                 else f"fixed, allowed [{g.low:g}, {g.high:g}]"

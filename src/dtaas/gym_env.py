@@ -10,7 +10,9 @@ built-in truth model (:class:`dtaas.interface.HydraulicPlant`) stepped at the co
 sample time with the scenario's disturbances and its one-sample computation delay, so a
 policy meets the plant the built-in controllers meet: a policy that calls a
 :class:`~dtaas.control.controller.Controller` gives the run of :func:`dtaas.simulate.simulate`
-bit for bit.
+bit for bit. The observation is built by :func:`dtaas.control.policy.observation`, as the
+simulator builds it for a joint policy plugin, so a policy acting here is compared in every
+study as a plugin (docs/learning.md).
 """
 
 from __future__ import annotations
@@ -18,6 +20,8 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
+from .control.controller import Reference
+from .control.policy import OBSERVATION, observation
 from .interface import HydraulicPlant
 from .params import Params
 from .plant.layout import N_CYL_STATE, X
@@ -25,9 +29,8 @@ from .scenario import Scenario, load_scenario
 
 ERROR_SCALE = 1.0e-3     # m: a tracking error of 1 mm costs 1 per cylinder and sample
 COMMAND_RATE_WEIGHT = 1.0e-3   # 1/V^2: weight of the squared command change (chatter)
-# observation vector: what a controller sees at the sample, SI units
-OBSERVATION = ("front_x", "rear_x", "front_p1", "front_p2", "rear_p1", "rear_p2",
-               "front_ref", "rear_ref", "front_ref_velocity", "rear_ref_velocity")
+# the observation vector (what a controller sees at the sample, SI units):
+# dtaas.control.policy.OBSERVATION, re-exported here
 
 
 class PlatformEnv(gym.Env):
@@ -60,9 +63,8 @@ class PlatformEnv(gym.Env):
 
     def _observation(self) -> np.ndarray:
         k = self._k
-        front, rear = self._plant.measure(self._dist[k])
-        return np.array([front.position, rear.position, front.pressure_cap, front.pressure_rod,
-                         rear.pressure_cap, rear.pressure_rod, *self._x_ref[k], *self._v_ref[k]])
+        return observation(self._plant.measure(self._dist[k]),
+                           [Reference(self._x_ref[k, i], self._v_ref[k, i]) for i in range(2)])
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)

@@ -2,7 +2,8 @@
 
 Any plant (the built-in model, an FMU exported from Amesim or Simulink, the rig's I/O) that
 implements :class:`Plant` can be driven by :func:`run_with_plant` and the Python
-:class:`~dtaas.control.controller.Controller`; :func:`simulate_with_plant` makes that run a
+:class:`~dtaas.control.controller.Controller` (or a joint policy's
+:class:`~dtaas.control.policy.JointController`); :func:`simulate_with_plant` makes that run a
 :class:`~dtaas.simulate.Result` like :func:`~dtaas.simulate.simulate`'s. The built-in
 :class:`HydraulicPlant`, given the run's length in samples (``n_samples``, for its pre-drawn
 sensor noise; without it the sensors are noise-free), gives bit for bit the same run as the
@@ -18,6 +19,8 @@ import numpy as np
 
 from .control.controller import Controller, Measurement, Reference
 from .control.gains import GainSet, load_gains
+from .control.plugins import resolve
+from .control.policy import JointController
 from .errors import InputError, SimulationError
 from .params import Params
 from .plant.equilibrium import equilibrium_state
@@ -122,9 +125,11 @@ class HydraulicPlant:
         self._k_sample += 1
 
 
-def run_with_plant(plant: Plant, controllers: tuple[Controller, Controller],
+def run_with_plant(plant: Plant, controllers: tuple[Controller, Controller] | JointController,
                    scenario: Scenario, spacing: float, delay: bool = True) -> dict:
-    """Drive ``plant`` through ``scenario`` sample by sample; returns arrays (N, 2, ...):
+    """Drive ``plant`` through ``scenario`` sample by sample, under a controller per
+    cylinder or one joint controller (``joint`` true: ``update(measurements, references)``
+    of both cylinders -> both commands [V]); returns arrays (N, 2, ...):
     ``t``, the scenario's ``x_ref``, ``v_ref`` and ``dist``, ``meas`` (measured position [m],
     cap and rod pressure [Pa]), ``x_meas`` (its positions), ``signals`` (the plant's own
     :data:`SIGNALS` at ``t_k``; NaN where it has no ``signals()`` or does not know one) and
@@ -132,8 +137,9 @@ def run_with_plant(plant: Plant, controllers: tuple[Controller, Controller],
     t, x_ref, v_ref = scenario.sampled_references(plant.sample_time, spacing)
     dist = scenario.disturbance_samples(t)
     own = getattr(plant, "signals", None)
+    joint = getattr(controllers, "joint", False)
     plant.reset(x_ref[0, 0], x_ref[0, 1])
-    for c in controllers:
+    for c in ((controllers,) if joint else controllers):
         c.reset()
     held = np.zeros(2)
     meas_all = np.empty((len(t), 2, 3))
@@ -143,8 +149,9 @@ def run_with_plant(plant: Plant, controllers: tuple[Controller, Controller],
         meas = plant.measure(dist[k])
         if own is not None:
             signals[k] = own()
-        new = np.array([c.update(m, Reference(x_ref[k, i], v_ref[k, i]))
-                        for i, (c, m) in enumerate(zip(controllers, meas))])
+        refs = [Reference(x_ref[k, i], v_ref[k, i]) for i in range(2)]
+        new = (np.array(controllers.update(meas, refs)) if joint else
+               np.array([c.update(m, r) for c, m, r in zip(controllers, meas, refs)]))
         if not delay:
             held = new
         meas_all[k] = [(m.position, m.pressure_cap, m.pressure_rod) for m in meas]
@@ -175,6 +182,26 @@ class _Recorded:
         return u
 
 
+class _RecordedJoint:
+    """A :class:`JointController` that records both cylinders' diagnostics after every
+    update, as :class:`_Recorded` does one's."""
+    joint = True
+
+    def __init__(self, controller: JointController) -> None:
+        self.controller = controller
+        self.rows: list[tuple[tuple[float, float, int, int], ...]] = []
+
+    def reset(self) -> None:
+        self.controller.reset()
+        self.rows.clear()
+
+    def update(self, meas, refs) -> tuple[float, float]:
+        u = self.controller.update(meas, refs)
+        self.rows.append(tuple((d.surface, d.disturbance_estimate, d.nodes, d.fault_code)
+                               for d in self.controller.diagnostics))
+        return u
+
+
 def simulate_with_plant(plant: Plant, scenario: Scenario, controller: str = "asmc", *,
                         params: Params, gains: GainSet | str = "paper",
                         design_params: Params | None = None) -> Result:
@@ -197,10 +224,16 @@ def simulate_with_plant(plant: Plant, scenario: Scenario, controller: str = "asm
                          f"plant only; allowed through another plant: closed-loop scenarios")
     gains = load_gains(gains) if isinstance(gains, str) else gains
     design = dataclasses.replace(design_params or params, simulation=params.simulation)
-    pair = tuple(_Recorded(Controller(controller, gains, design)) for _ in range(2))
-    loop = run_with_plant(plant, pair, scenario, params.platform.spacing,
-                          params.sensors.computation_delay)
-    diag = np.stack([np.array(c.rows, dtype=np.float64) for c in pair], axis=1)
+    if resolve(controller).joint:          # a joint policy: one law of both cylinders
+        both = _RecordedJoint(JointController(controller, gains, design))
+        loop = run_with_plant(plant, both, scenario, params.platform.spacing,
+                              params.sensors.computation_delay)
+        diag = np.array(both.rows, dtype=np.float64).reshape(len(loop["t"]), 2, 4)
+    else:
+        pair = tuple(_Recorded(Controller(controller, gains, design)) for _ in range(2))
+        loop = run_with_plant(plant, pair, scenario, params.platform.spacing,
+                              params.sensors.computation_delay)
+        diag = np.stack([np.array(c.rows, dtype=np.float64) for c in pair], axis=1)
     sig, meas = loop["signals"], loop["meas"]
     own = lambda j, fallback: np.where(np.isnan(sig[:, :, j]), fallback, sig[:, :, j])  # noqa: E731
     return Result(scenario=scenario, controller=controller, gains=gains.name,

@@ -19,7 +19,7 @@ from .gains import GainSet, load_gains
 from .kernel import _fault, accept, controller_step, guard, plugin_step
 from .layout import (FAULT_NAMES, FAULT_NONE, N_STATE, S_DHAT, S_FAULT, S_FAULT_CODE, S_NODES,
                      S_SURFACE)
-from .plugins import PluginFailure, compiled_update, resolve
+from .plugins import ControllerSpec, PluginError, PluginFailure, compiled_update, resolve
 
 
 @dataclass(frozen=True)
@@ -49,6 +49,24 @@ class Diagnostics:
     fault_code: int
 
 
+def diagnostics_of(st: np.ndarray) -> Diagnostics:
+    """The :class:`Diagnostics` of a controller state vector (``dtaas.control.layout``)."""
+    return Diagnostics(surface=float(st[S_SURFACE]), disturbance_estimate=float(st[S_DHAT]),
+                       nodes=int(st[S_NODES]), fault=bool(st[S_FAULT]),
+                       fault_reason=FAULT_NAMES[int(st[S_FAULT_CODE])],
+                       fault_code=int(st[S_FAULT_CODE]))
+
+
+def call_plugin(spec: ControllerSpec, what: str, method, *args):
+    """A Python plugin's method; whatever it raises becomes one line naming it."""
+    try:
+        return method(*args)
+    except Exception as err:      # noqa: BLE001 - the plugin's own errors
+        text = (str(err).strip().splitlines() or [""])[0]
+        raise PluginFailure(f"controller plugin {spec.ref!r} raised in {what}: "
+                            f"{type(err).__name__}: {text}") from None
+
+
 class Controller:
     """One cylinder's controller: a built-in (``"pid"``, ``"smc"``, ``"asmc"``, ``"adrc"``) or a
     plugin (:func:`dtaas.control.plugins.resolve`), always behind the safety guard."""
@@ -58,6 +76,10 @@ class Controller:
         params = params or Params()
         gains = load_gains(gains) if isinstance(gains, str) else gains
         spec = resolve(kind)
+        if spec.joint:
+            raise PluginError(f"controller plugin {spec.ref!r} is a joint policy of both "
+                              f"cylinders; run it with dtaas.control.policy.JointController "
+                              f"(or dtaas.simulate.simulate), not as one cylinder's Controller")
         self._gains = gains.vector(spec.name, params)
         self.kind = spec.name
         self.spec = spec
@@ -76,12 +98,7 @@ class Controller:
 
     def _call(self, what: str, method, *args):
         """A Python plugin's method; whatever it raises becomes one line naming it."""
-        try:
-            return method(*args)
-        except Exception as err:      # noqa: BLE001 - the plugin's own errors
-            text = (str(err).strip().splitlines() or [""])[0]
-            raise PluginFailure(f"controller plugin {self.spec.ref!r} raised in {what}: "
-                              f"{type(err).__name__}: {text}") from None
+        return call_plugin(self.spec, what, method, *args)
 
     def reset(self) -> None:
         """Forget integrators, filters and the RBF network (a plugin: its own state too)."""
@@ -118,8 +135,4 @@ class Controller:
 
     @property
     def diagnostics(self) -> Diagnostics:
-        st = self._state
-        return Diagnostics(surface=float(st[S_SURFACE]), disturbance_estimate=float(st[S_DHAT]),
-                           nodes=int(st[S_NODES]), fault=bool(st[S_FAULT]),
-                           fault_reason=FAULT_NAMES[int(st[S_FAULT_CODE])],
-                           fault_code=int(st[S_FAULT_CODE]))
+        return diagnostics_of(self._state)

@@ -8,7 +8,9 @@ A plugin comes in one of two forms (docs/plugins.md):
 * **Python**: a class with ``name``, ``gains`` (:class:`PluginGain` declarations), an
   ``__init__(gains, params)`` taking the SI gains by name and the design model, ``reset()``
   and ``update(measurement, reference) -> V``, run sample by sample through
-  :mod:`dtaas.interface`.
+  :mod:`dtaas.interface`; with ``joint = True`` it is a **joint policy** of both cylinders,
+  ``update(observation) -> (u_front, u_rear)`` on the Gymnasium environment's observation
+  (:mod:`dtaas.control.policy`).
 
 Both run behind the built-in safety guard (:func:`dtaas.control.kernel.guard`): a bad
 sample never reaches the law, and a command that is not finite is a fault (0 V), never a
@@ -110,7 +112,9 @@ class ControllerSpec:
     """A resolved controller: its ``name`` (results, tables, gain-file table), ``form``
     ("built-in", "compiled" or "python"), ``origin`` (where it was found), ``ref`` (what
     :func:`resolve` takes to find it again), the ``law`` (None for a built-in; the
-    :class:`CompiledLaw` or the class), the declared ``gains`` and a one-line ``summary``."""
+    :class:`CompiledLaw` or the class), the declared ``gains``, a one-line ``summary`` and
+    ``joint``: a Python plugin that is a joint policy of both cylinders
+    (:mod:`dtaas.control.policy`)."""
     name: str
     form: str
     origin: str
@@ -118,6 +122,7 @@ class ControllerSpec:
     law: Any = field(default=None, repr=False, compare=False)
     gains: tuple[PluginGain, ...] = ()
     summary: str = ""
+    joint: bool = False
 
     @property
     def kind(self) -> int:
@@ -203,8 +208,12 @@ def _spec(obj: Any, origin: str, ref: str) -> ControllerSpec:
         form, gains, doc = "python", getattr(obj, "gains", ()), (obj.__doc__ or "")
     else:
         raise PluginError(f"{where}: expected a dtaas.control.plugins.CompiledLaw or a class "
-                          f"with reset() and update(measurement, reference); got "
-                          f"{type(obj).__name__}")
+                          f"with reset() and update(measurement, reference) (a joint policy: "
+                          f"joint = True and update(observation)); got {type(obj).__name__}")
+    joint = getattr(obj, "joint", False) if form == "python" else False
+    if not isinstance(joint, bool):
+        raise PluginError(f"{where}: joint = {joint!r} is not allowed; expected True (a joint "
+                          f"policy, update(observation) -> (u_front, u_rear)) or False")
     name = getattr(obj, "name", None)
     if not isinstance(name, str) or not _NAME.match(name):
         raise PluginError(f"{where}: name {name!r} is not allowed; expected 1-32 lower-case "
@@ -220,7 +229,7 @@ def _spec(obj: Any, origin: str, ref: str) -> ControllerSpec:
     if len({g.name for g in gains}) < len(gains):
         raise PluginError(f"{where}: a gain is declared twice")
     summary = (doc.strip().splitlines() or [""])[0]
-    return ControllerSpec(name, form, origin, ref, obj, gains, summary)
+    return ControllerSpec(name, form, origin, ref, obj, gains, summary, joint)
 
 
 def resolve(ref: str) -> ControllerSpec:

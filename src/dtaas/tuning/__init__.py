@@ -1,4 +1,4 @@
-"""Tuning of the PID, SMC and ASMC gains: one method, the same effort, the same constraints.
+"""Tuning of the controllers' gains: one method, the same effort, the same constraints.
 
 The method (docs/tuning.md):
 
@@ -24,14 +24,17 @@ The method (docs/tuning.md):
   plant :func:`detuned_params`): the same gains, designed for the nominal plant, on a plant
   with a softer oil, a lower supply, a wider dead zone, twice the friction and 1.5 times the
   mass must stay fault-free, settle, keep its error bounded, respect the chattering limit
-  and show no sustained limit cycle.
+  and show no sustained limit cycle. The drawn-plant check (:func:`robust_params`): on 12
+  plants of each robustness draw around the tuned-for plant (the model's ranges, heavier and
+  softer plants), drawn from the tuning seed, the sine of ``tune-sine`` must run fault-free,
+  with no limit cycle and chattering <= 0.1 V per sample.
 
 ``dtaas tune --out PATH`` tunes and writes a gain file (:func:`tune_all`,
 :func:`write_tuned_set`); ``python -m dtaas.tuning --ablation JSON`` tunes the ablation
 variants, ``--verify-report GAINS`` and ``--report`` print the tables of docs/tuning.md.
 
 Modules, each with one concern: :mod:`.setup` (limits, budget, search space, variants),
-:mod:`.scenarios` (tuning scenarios, detuned plant), :mod:`.objective` (margins, runs, cost
+:mod:`.scenarios` (tuning scenarios, detuned and drawn plants), :mod:`.objective` (margins, runs, cost
 and constraints of a candidate), :mod:`.search` (differential evolution), :mod:`.files`
 (verification and gain files), :mod:`.report` (the tables of docs/tuning.md) and
 ``__main__`` (``python -m dtaas.tuning``). This package re-exports their public names.
@@ -42,9 +45,11 @@ from __future__ import annotations
 
 from .setup import (CHATTER_MAX_V, CONTROLLERS, DEFAULT_BUDGET, DEFAULT_SEED, DETUNED_FACTORS,
                     DETUNED_MAX_ALLOW_M, DETUNED_MAX_RATIO, FIXED, FIXED_NOTES, GM_MIN_DB,
-                    INFEASIBLE_BASE, PENALTY_WEIGHT, PM_MIN_DEG, POPULATION, SEARCH_SPACE,
-                    SETTLE_BAND_M, SURFACE_POINTS, TIED, VARIANTS)
-from .scenarios import (ENDS_IN_HOLD, TUNING_SCENARIOS, detuned_params, tuning_scenarios)
+                    INFEASIBLE_BASE, PENALTY_WEIGHT, PM_MIN_DEG, POPULATION, ROBUST_CHATTER_MAX_V,
+                    ROBUST_DRAWS, ROBUST_PLANTS, ROBUST_SCENARIOS, SEARCH_SPACE, SETTLE_BAND_M,
+                    SURFACE_POINTS, TIED, VARIANTS)
+from .scenarios import (ENDS_IN_HOLD, TUNING_SCENARIOS, detuned_params, robust_params,
+                        tuning_scenarios)
 from .objective import (Evaluation, PointMargins, RunSummary, design_margins, evaluate, file_keys,
                         free_values, gain_values, paper_set, run_summary)
 from .search import (initial_population, round_gains, tune, tune_all)
@@ -57,9 +62,10 @@ from .report import (RANKED_SCENARIOS, ablation_entries, comparison, markdown_ta
 __all__ = [
     "CHATTER_MAX_V", "CONTROLLERS", "DEFAULT_BUDGET", "DEFAULT_SEED", "DETUNED_FACTORS",
     "DETUNED_MAX_ALLOW_M", "DETUNED_MAX_RATIO", "FIXED", "FIXED_NOTES", "GM_MIN_DB",
-    "INFEASIBLE_BASE", "PENALTY_WEIGHT", "PM_MIN_DEG", "POPULATION", "SEARCH_SPACE",
+    "INFEASIBLE_BASE", "PENALTY_WEIGHT", "PM_MIN_DEG", "POPULATION", "ROBUST_CHATTER_MAX_V",
+    "ROBUST_DRAWS", "ROBUST_PLANTS", "ROBUST_SCENARIOS", "SEARCH_SPACE",
     "SETTLE_BAND_M", "SURFACE_POINTS", "TIED", "VARIANTS", "ENDS_IN_HOLD", "TUNING_SCENARIOS",
-    "detuned_params", "tuning_scenarios", "Evaluation", "PointMargins", "RunSummary",
+    "detuned_params", "robust_params", "tuning_scenarios", "Evaluation", "PointMargins", "RunSummary",
     "design_margins", "evaluate", "file_keys", "free_values", "gain_values", "paper_set",
     "run_summary", "initial_population", "round_gains", "tune", "tune_all", "Verification",
     "gain_file_text", "header_lines", "verify", "write_gain_file", "write_tuned_set",

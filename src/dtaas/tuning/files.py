@@ -14,7 +14,8 @@ from ..control.plugins import resolve
 from ..errors import InputError
 from ..params import Params
 from .setup import (CHATTER_MAX_V, CONTROLLERS, DEFAULT_SEED, DETUNED_MAX_ALLOW_M,
-                    DETUNED_MAX_RATIO, FIXED_NOTES, GM_MIN_DB, PM_MIN_DEG, POPULATION)
+                    DETUNED_MAX_RATIO, FIXED_NOTES, GM_MIN_DB, PM_MIN_DEG, POPULATION,
+                    ROBUST_CHATTER_MAX_V, ROBUST_DRAWS, ROBUST_PLANTS, ROBUST_SCENARIOS)
 from .scenarios import TUNING_SCENARIOS
 from .objective import Evaluation, PointMargins, design_margins, evaluate, file_keys
 
@@ -99,7 +100,7 @@ def write_tuned_set(path: str | Path, values: dict[str, dict[str, Any]], *, budg
                            method=f"differential evolution, {budget} evaluations per "
                                   f"controller, seed {seed}, constraints PM>=45 deg, GM>=6 dB "
                                   f"on the linearised truth model, chattering<=0.05 V/sample, "
-                                  f"no limit cycle, detuned-plant check",
+                                  f"no limit cycle, detuned- and drawn-plant checks",
                            overwrite=overwrite)
 
 
@@ -115,7 +116,7 @@ class Verification:
 def verify(gains: GainSet | str = "tuned", controllers: tuple[str, ...] = CONTROLLERS,
            seed: int = DEFAULT_SEED, params: Params | None = None,
            design: Params | None = None) -> dict[str, Verification]:
-    """Margins, chattering and detuned-plant check of a gain set's controllers (plant
+    """Margins, chattering, detuned- and drawn-plant checks of a gain set's controllers (plant
     ``params``, design model ``design``: as :func:`evaluate`)."""
     gains = load_gains(gains) if isinstance(gains, str) else gains
     out = {}
@@ -148,7 +149,10 @@ def header_lines(budget: int, seed: int, verification: dict[str, Verification],
         f"chattering <= {CHATTER_MAX_V:g} V/sample on every tuning scenario, detuned-plant "
         "check (bulk modulus 0.7 GPa, supply 12 MPa,",
         "dead zone +30 %, friction x2, mass x1.5): no fault, settles within 2 mm, "
-        f"max error <= {DETUNED_MAX_RATIO:g} x nominal + {DETUNED_MAX_ALLOW_M * 1e3:g} mm.",
+        f"max error <= {DETUNED_MAX_RATIO:g} x nominal + {DETUNED_MAX_ALLOW_M * 1e3:g} mm,",
+        f"drawn-plant check ({ROBUST_PLANTS} plants of each draw {', '.join(ROBUST_DRAWS)} "
+        f"from the seed, {', '.join(ROBUST_SCENARIOS)}): no fault,",
+        f"no limit cycle, chattering <= {ROBUST_CHATTER_MAX_V:g} V/sample.",
     ]
     for c, v in verification.items():
         m = v.evaluation.margins

@@ -1,5 +1,6 @@
 """Cost and constraints of one candidate: the margins on the linearised truth model,
-the runs on the tuning scenarios, the chattering, limit-cycle and detuned-plant checks."""
+the runs on the tuning scenarios, the chattering, limit-cycle, detuned- and drawn-plant
+checks."""
 
 from __future__ import annotations
 
@@ -22,9 +23,10 @@ from ..plant.layout import N_CYL_STATE, V, X
 from ..scenario import Scenario
 from ..simulate import plugin_args, prepare, run_prepared, simulate
 from .setup import (CHATTER_MAX_V, DEFAULT_SEED, DETUNED_MAX_ALLOW_M, DETUNED_MAX_RATIO, FIXED,
-                    GM_MIN_DB, INFEASIBLE_BASE, PENALTY_WEIGHT, PM_MIN_DEG, search_space,
-                    SETTLE_BAND_M, SURFACE_POINTS, TIED)
-from .scenarios import ENDS_IN_HOLD, detuned_params, tuning_scenarios
+                    GM_MIN_DB, INFEASIBLE_BASE, PENALTY_WEIGHT, PM_MIN_DEG,
+                    ROBUST_CHATTER_MAX_V, ROBUST_SCENARIOS, search_space, SETTLE_BAND_M,
+                    SURFACE_POINTS, TIED)
+from .scenarios import ENDS_IN_HOLD, detuned_params, robust_params, tuning_scenarios
 
 
 # ------------------------------------------------------------- linearised loop and margins
@@ -120,6 +122,9 @@ class Evaluation:
     mae_mm: dict[str, tuple[float, float]] = field(default_factory=dict)      # nominal
     chattering_v: dict[str, tuple[float, float]] = field(default_factory=dict)
     detuned: dict[str, dict[str, Any]] = field(default_factory=dict)
+    # drawn plants: per run of ROBUST_SCENARIOS x plant {"scenario", "chattering_v",
+    # "limit_cycle", "fault", "mae_mm"}
+    drawn: list[dict[str, Any]] = field(default_factory=list)
     violations: dict[str, float] = field(default_factory=dict)
 
     @property
@@ -129,7 +134,7 @@ class Evaluation:
 
 
 _CACHE: dict[tuple, Any] = {}
-_CACHE_SIZE = 32
+_CACHE_SIZE = 64      # 4 scenarios x (nominal, detuned) + ROBUST_SCENARIOS x 24 drawn plants
 
 
 def _inputs(scenario: Scenario, params: Params, seed: int):
@@ -235,7 +240,9 @@ def evaluate(controller: str, x: dict[str, float] | None = None, *, params: Para
              full: bool = False, overrides: dict[str, Any] | None = None) -> Evaluation:
     """Cost and constraints of one candidate (``x``: free gains in the file's units; ``None``:
     the gains of ``base`` as they are) on the plant ``params`` (default: nominal), with the
-    controllers believing ``design`` (default: the plant); the detuned check detunes the plant.
+    controllers believing ``design`` (default: the plant); the detuned check detunes the plant,
+    the drawn-plant check (:func:`drawn_violations`) runs those of ``scenarios`` that are in
+    :data:`ROBUST_SCENARIOS` on the plants drawn around it.
 
     Margins first: a candidate that violates them is not simulated (its cost is
     :data:`INFEASIBLE_BASE` plus the penalty). ``full`` simulates regardless.
@@ -291,8 +298,34 @@ def evaluate(controller: str, x: dict[str, float] | None = None, *, params: Para
             if sc.name in ENDS_IN_HOLD and det.last_second_max[i] > SETTLE_BAND_M:
                 viol[f"{tag} {cyl}: detuned not settled"] = (det.last_second_max[i]
                                                              / SETTLE_BAND_M - 1.0)
+    drawn_violations(controller, gains, scenarios, params, design, seed, ev, viol)
     ev.simulated = True
     ev.feasible = not viol
     j = float(np.mean(logs)) if all(np.isfinite(logs)) else INFEASIBLE_BASE
     ev.cost = min(j, INFEASIBLE_BASE) + PENALTY_WEIGHT * sum(viol.values())
     return ev
+
+
+def drawn_violations(controller: str, gains: GainSet, scenarios: list[Scenario],
+                     params: Params, design: Params, seed: int, ev: Evaluation,
+                     viol: dict[str, float]) -> None:
+    """The drawn-plant check: each of :data:`ROBUST_SCENARIOS` that ``scenarios`` holds on
+    every plant of :func:`robust_params` (fills ``ev.drawn``; adds to ``viol`` per kind of
+    failure, summed over the runs, so each failing run counts as a nominal constraint does)."""
+    parts = {"fault": 0.0, "limit cycle": 0.0, "chattering": 0.0}
+    runs = [(sc, plant) for sc in scenarios if sc.name in ROBUST_SCENARIOS
+            for plant in robust_params(params, seed)]
+    for scenario, plant in runs:
+        run = run_summary(controller, gains, scenario, plant, design, seed)
+        bad = not run.finite or run.fault
+        ev.drawn.append({"scenario": scenario.name, "chattering_v": run.chattering,
+                         "limit_cycle": run.limit_cycle, "fault": bad,
+                         "mae_mm": tuple(v * 1e3 for v in run.mae)})
+        if bad:
+            parts["fault"] += 10.0
+            continue
+        parts["limit cycle"] += float(any(run.limit_cycle))
+        parts["chattering"] += max(0.0, max(run.chattering) / ROBUST_CHATTER_MAX_V - 1.0)
+    for kind, value in parts.items():
+        if value > 0.0:
+            viol[f"drawn plants: {kind}"] = value

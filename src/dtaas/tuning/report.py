@@ -10,7 +10,7 @@ from typing import Any
 
 from ..control.gains import GainSet, load_gains
 from .setup import (CONTROLLERS, DEFAULT_SEED, DETUNED_MAX_ALLOW_M, DETUNED_MAX_RATIO, FIXED,
-                    VARIANTS)
+                    ROBUST_CHATTER_MAX_V, ROBUST_SCENARIOS, VARIANTS)
 from .scenarios import ENDS_IN_HOLD
 from .files import verify
 
@@ -104,7 +104,7 @@ def markdown_table(res: dict[str, dict[str, dict[str, Any]]], labels: list[str],
 
 
 def verification_markdown(gains: GainSet | str = "tuned", seed: int = DEFAULT_SEED) -> str:
-    """Margins, chattering and detuned-plant tables of a gain set, as markdown."""
+    """Margins, chattering, detuned- and drawn-plant tables of a gain set, as markdown."""
     ver = verify(gains, seed=seed)
     out = ["| controller | worst PM [deg] | worst GM [dB] | crossover [rad/s] | where the PM "
            "is smallest | where the GM is smallest | linear loops stable | all constraints "
@@ -138,6 +138,21 @@ def verification_markdown(gains: GainSet | str = "tuned", seed: int = DEFAULT_SE
                 f"{max(ev.chattering_v[sc]):.4f} | {det['mae_mm'][0]:.3f}, {det['mae_mm'][1]:.3f}"
                 f" | {det['max_abs_mm'][0]:.2f} / {bound[0]:.1f}, {det['max_abs_mm'][1]:.2f} / "
                 f"{bound[1]:.1f} | {last} | {max(det['chattering_v']):.4f} |")
+    out.append("")
+    out.append("| controller | drawn-plant scenario | plants | max chattering [V] | "
+               f"plants over {ROBUST_CHATTER_MAX_V:g} V | limit cycles | faults | "
+               "largest MAE [mm] (front, rear) |")
+    out.append("|---|---|---|---|---|---|---|---|")
+    for c, v in ver.items():
+        for sc in ROBUST_SCENARIOS:
+            runs = [r for r in v.evaluation.drawn if r["scenario"] == sc]
+            ch = [max(r["chattering_v"]) for r in runs]
+            out.append(f"| {c.upper()} | `{sc}` | {len(runs)} | {max(ch):.4f} | "
+                       f"{sum(x > ROBUST_CHATTER_MAX_V for x in ch)} | "
+                       f"{sum(any(r['limit_cycle']) for r in runs)} | "
+                       f"{sum(r['fault'] for r in runs)} | "
+                       f"{max(r['mae_mm'][0] for r in runs):.3f}, "
+                       f"{max(r['mae_mm'][1] for r in runs):.3f} |")
     out.append("")
     out.append("Geometric-mean MAE over the tuning set (nominal): " + ", ".join(
         f"{c.upper()} {v.evaluation.geometric_mean_mae_mm:.4f} mm" for c, v in ver.items()))
@@ -179,6 +194,7 @@ def ablation_entries(tuned: GainSet, variants: dict[str, dict[str, float]]
         ("ASMC no observer", "asmc", variant_gains(tuned, "asmc", {"observer": False})),
         ("ASMC neither", "asmc", variant_gains(tuned, "asmc", {"dead_zone_compensation": False,
                                                                "observer": False})),
+        ("ASMC paper adaptation", "asmc", variant_gains(tuned, "asmc", {"prediction_gain": 0.0})),
         ("PID", "pid", tuned),
         ("PID no FF", "pid", variant_gains(tuned, "pid", {"velocity_feedforward": 0.0})),
         ("SMC", "smc", tuned),
@@ -199,17 +215,20 @@ def report_markdown(variants: dict[str, dict[str, float]] | None = None,
     for label, gs in (("paper", paper), ("tuned", tuned)):
         entries = [(f"{c.upper()}", c, gs) for c in CONTROLLERS]
         res = comparison(entries, seed=seed)
-        labels = ["PID", "SMC", "ASMC"]
+        labels = [c.upper() for c in CONTROLLERS]
         out.append(f"### {label} gains\n")
-        out.append(markdown_table(res, labels))
+        for i in range(0, len(labels), 3):
+            out.append(markdown_table(res, labels[i:i + 3]) + "\n")
         rk = ranking(res, ("PID", "SMC", "ASMC"))
         holds = sum(r["holds"] for r in rk)
-        out.append(f"\nPaper ranking ASMC < SMC < PID holds in {holds} of {len(rk)} "
+        out.append(f"Paper ranking ASMC < SMC < PID holds in {holds} of {len(rk)} "
                    f"comparisons.\n")
-        out.append("| scenario | cylinder | order (best first) | holds |\n|---|---|---|---|")
+        out.append("| scenario | cylinder | order of the paper's three (best first) | holds | "
+                   "order of all five |\n|---|---|---|---|---|")
         for r in rk:
+            five = sorted(labels, key=lambda lab: res[lab][r["scenario"]][r["cylinder"]])
             out.append(f"| `{r['scenario']}` | {r['cylinder']} | {' < '.join(r['order'])} | "
-                       f"{'yes' if r['holds'] else 'no'} |")
+                       f"{'yes' if r['holds'] else 'no'} | {' < '.join(five)} |")
         chat = {lab: max(res[lab][sc]["chattering_v"] for sc in res[lab]) for lab in labels}
         out.append("\nMax chattering over the six scenarios [V/sample]: "
                    + ", ".join(f"{k} {v:.4f}" for k, v in chat.items()) + "\n")

@@ -1,13 +1,14 @@
-"""The tuning scenarios (none of them a built-in scenario) and the detuned plant."""
+"""The tuning scenarios (none of them a built-in scenario), the detuned and the drawn plants."""
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
-
 from ..params import Params
+from ..robustness import draw_plants
 from ..scenario import Scenario, _parse
-from .setup import DETUNED_FACTORS
+from .setup import DETUNED_FACTORS, ROBUST_DRAWS, ROBUST_PLANTS
 
 
 # ------------------------------------------------------------------------- tuning scenarios
@@ -78,3 +79,11 @@ def detuned_params(base: Params | None = None) -> Params:
     return base.replace(**{table: {key: getattr(getattr(base, table), key) * factor
                                    for key, factor in keys.items()}
                            for table, keys in DETUNED_FACTORS.items()})
+
+
+@functools.lru_cache(maxsize=8)
+def robust_params(base: Params, seed: int) -> tuple[Params, ...]:
+    """The drawn plants of the tuning: :data:`ROBUST_PLANTS` of each draw of
+    :data:`ROBUST_DRAWS` around ``base`` (:func:`dtaas.robustness.draw_plants` from the
+    tuning ``seed``; the robustness study's own plants come from its seed, 0 in the docs)."""
+    return tuple(p for draw in ROBUST_DRAWS for p in draw_plants(base, ROBUST_PLANTS, seed, draw))

@@ -14,7 +14,7 @@ from ..batch import _context, _reuse_freed_memory, dask_client
 from ..params import Params
 from . import setup
 from ..control.plugins import register, registered_refs
-from .setup import (CONTROLLERS, DEFAULT_BUDGET, DEFAULT_SEED, VARIANT_SPACE, search_space,
+from .setup import (CONTROLLERS, DEFAULT_BUDGET, DEFAULT_SEED, search_space,
                     variant as variant_of)
 from .objective import paper_set, evaluate, free_values, gain_values
 
@@ -23,8 +23,7 @@ from .objective import paper_set, evaluate, free_values, gain_values
 
 def _space(variant: str) -> list[tuple[str, float, float, bool]]:
     controller, _, dropped = variant_of(variant)
-    return [p for p in (*search_space(controller), *VARIANT_SPACE.get(variant, ()))
-            if p[0] not in dropped]
+    return [p for p in search_space(controller) if p[0] not in dropped]
 
 
 def _encode(variant: str, x: dict[str, float]) -> np.ndarray:
@@ -95,9 +94,7 @@ def initial_population(variant: str, seed: int, size: int | None = None) -> np.n
     pop = b[:, 0] + lhs * (b[:, 1] - b[:, 0])
     controller = variant_of(variant)[0]
     section = gain_values(controller, {})[controller]
-    start = {**free_values(controller, section),
-             **{key: section[key] for key, *_ in VARIANT_SPACE.get(variant, ())}}
-    pop[0] = _encode(variant, start)
+    pop[0] = _encode(variant, free_values(controller, section))
     return pop
 
 

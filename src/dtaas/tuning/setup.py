@@ -1,4 +1,4 @@
-"""What the tuning holds fixed: the constraint limits, the detuned plant, the budget,
+"""What the tuning holds fixed: the constraint limits, the detuned and drawn plants, the budget,
 the search space, the ablation variants (docs/tuning.md secs. 1-3)."""
 
 from __future__ import annotations
@@ -25,6 +25,15 @@ DETUNED_FACTORS: dict[str, dict[str, float]] = {     # the tuned-for plant's val
     "platform": {"mass": 1.5, "pitch_inertia": 1.5},    # mass x1.5
     "cylinder": {"piston_mass": 1.5},
 }
+# Drawn plants (docs/tuning.md sec. 2, "Drawn-plant check"): the same gains, designed for the
+# tuned-for plant, on ROBUST_PLANTS plants of each robustness draw (dtaas.batch.DRAWS) around
+# it, drawn from the tuning seed, run through ROBUST_SCENARIOS: a loop that the load resonance
+# destabilises on a plant buzzes through the sine, in continuous motion, where Coulomb friction
+# adds no damping. Limits: no fault, no limit cycle, chattering <= ROBUST_CHATTER_MAX_V.
+ROBUST_DRAWS = ("model", "heavy-soft")
+ROBUST_PLANTS = 12         # per draw
+ROBUST_SCENARIOS = ("tune-sine",)
+ROBUST_CHATTER_MAX_V = 0.1   # mean |u[k] - u[k-1]| per sample, noise on
 PENALTY_WEIGHT = 10.0      # cost per unit of relative constraint violation
 SURFACE_POINTS = 4         # |s| grid of a sliding law's margins (plus 0 and the layer's edge)
 INFEASIBLE_BASE = 20.0     # cost floor of a candidate not simulated (margins violated);
@@ -50,7 +59,8 @@ SEARCH_SPACE: dict[str, tuple[tuple[str, float, float, bool], ...]] = {
              ("k2", 0.01, 100.0, True),                # 1/(mm^beta s)
              ("eps", 0.01, 100.0, True),               # mm^(1-alpha)/s
              ("gamma", 0.1, 1.0e4, True),              # 1/s^2
-             ("dead_zone_width", 0.1, 1.5, True)),     # V (sets the composite's gain peak)
+             ("dead_zone_width", 0.1, 1.5, True),      # V (sets the composite's gain peak)
+             ("prediction_gain", 0.1, 100.0, True)),   # 1/s (composite adaptation)
     "adrc": (("omega_c", 1.0, 100.0, True),            # rad/s
              ("omega_o", 5.0, 500.0, True),            # rad/s (the observer's limit: 2000)
              ("dead_zone_width", 0.1, 1.5, True)),     # V
@@ -73,14 +83,12 @@ VARIANTS: dict[str, tuple[str, dict[str, Any], tuple[str, ...]]] = {
     "arc": ("arc", {}, ()),
     "pid-no-ff": ("pid", {"velocity_feedforward": 0.0}, ("velocity_feedforward",)),
     "asmc-no-dz": ("asmc", {"dead_zone_compensation": False}, ("dead_zone_width",)),
-    "asmc-no-observer": ("asmc", {"observer": False}, ("gamma",)),
-    "asmc-no-dz-no-observer": ("asmc", {"dead_zone_compensation": False, "observer": False},
-                               ("gamma", "dead_zone_width")),
-    "asmc-composite": ("asmc", {}, ()),
-}
-# Gains a variant tunes beyond its controller's SEARCH_SPACE (key, low, high, log)
-VARIANT_SPACE: dict[str, tuple[tuple[str, float, float, bool], ...]] = {
-    "asmc-composite": (("prediction_gain", 0.1, 100.0, True),),   # 1/s
+    "asmc-no-observer": ("asmc", {"observer": False, "prediction_gain": 0.0},
+                         ("gamma", "prediction_gain")),
+    "asmc-no-dz-no-observer": ("asmc", {"dead_zone_compensation": False, "observer": False,
+                                        "prediction_gain": 0.0},
+                               ("gamma", "dead_zone_width", "prediction_gain")),
+    "asmc-paper-adaptation": ("asmc", {"prediction_gain": 0.0}, ("prediction_gain",)),
 }
 
 
