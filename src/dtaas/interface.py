@@ -164,41 +164,24 @@ def run_with_plant(plant: Plant, controllers: tuple[Controller, Controller] | Jo
 
 
 class _Recorded:
-    """A :class:`Controller` that records its diagnostics (surface, disturbance estimate,
-    nodes, fault code) after every update."""
+    """A :class:`Controller` (or a joint policy's :class:`JointController`) that records its
+    diagnostics (surface, disturbance estimate, nodes, fault code) after every update: a row
+    per cylinder it commands."""
 
-    def __init__(self, controller: Controller) -> None:
+    def __init__(self, controller: Controller | JointController) -> None:
         self.controller = controller
-        self.rows: list[tuple[float, float, int, int]] = []
-
-    def reset(self) -> None:
-        self.controller.reset()
-        self.rows.clear()
-
-    def update(self, m: Measurement, r: Reference) -> float:
-        u = self.controller.update(m, r)
-        d = self.controller.diagnostics
-        self.rows.append((d.surface, d.disturbance_estimate, d.nodes, d.fault_code))
-        return u
-
-
-class _RecordedJoint:
-    """A :class:`JointController` that records both cylinders' diagnostics after every
-    update, as :class:`_Recorded` does one's."""
-    joint = True
-
-    def __init__(self, controller: JointController) -> None:
-        self.controller = controller
+        self.joint = getattr(controller, "joint", False)
         self.rows: list[tuple[tuple[float, float, int, int], ...]] = []
 
     def reset(self) -> None:
         self.controller.reset()
         self.rows.clear()
 
-    def update(self, meas, refs) -> tuple[float, float]:
-        u = self.controller.update(meas, refs)
+    def update(self, *sample):
+        u = self.controller.update(*sample)
+        diagnostics = self.controller.diagnostics
         self.rows.append(tuple((d.surface, d.disturbance_estimate, d.nodes, d.fault_code)
-                               for d in self.controller.diagnostics))
+                               for d in (diagnostics if self.joint else (diagnostics,))))
         return u
 
 
@@ -225,15 +208,13 @@ def simulate_with_plant(plant: Plant, scenario: Scenario, controller: str = "asm
     gains = load_gains(gains) if isinstance(gains, str) else gains
     design = dataclasses.replace(design_params or params, simulation=params.simulation)
     if resolve(controller).joint:          # a joint policy: one law of both cylinders
-        both = _RecordedJoint(JointController(controller, gains, design))
-        loop = run_with_plant(plant, both, scenario, params.platform.spacing,
-                              params.sensors.computation_delay)
-        diag = np.array(both.rows, dtype=np.float64).reshape(len(loop["t"]), 2, 4)
+        recorded = (_Recorded(JointController(controller, gains, design)),)
     else:
-        pair = tuple(_Recorded(Controller(controller, gains, design)) for _ in range(2))
-        loop = run_with_plant(plant, pair, scenario, params.platform.spacing,
-                              params.sensors.computation_delay)
-        diag = np.stack([np.array(c.rows, dtype=np.float64) for c in pair], axis=1)
+        recorded = tuple(_Recorded(Controller(controller, gains, design)) for _ in range(2))
+    loop = run_with_plant(plant, recorded[0] if len(recorded) == 1 else recorded, scenario,
+                          params.platform.spacing, params.sensors.computation_delay)
+    # (samples, cylinders, 4): each recorder's rows side by side
+    diag = np.concatenate([np.array(r.rows, dtype=np.float64) for r in recorded], axis=1)
     sig, meas = loop["signals"], loop["meas"]
     own = lambda j, fallback: np.where(np.isnan(sig[:, :, j]), fallback, sig[:, :, j])  # noqa: E731
     return Result(scenario=scenario, controller=controller, gains=gains.name,

@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .common import opening_command, sat
+from .common import filter_rate, opening_command, sat
 from .design import force_rate_damping, force_rate_gain, full_opening_speed
 from .layout import (DM_A1, DM_A2, DM_MASS, DM_PS, DM_VISCOUS, G_FORCE_FILTER, G_GAMMA_LOAD, G_K1,
                      G_K2, G_K3, G_VELOCITY_FILTER, S_DFILT, S_FORCE_FILT, S_INTEG, S_STARTED,
@@ -50,9 +50,7 @@ def arc_update(st: np.ndarray, g: np.ndarray, d: np.ndarray, x: float, p1: float
         st[S_INTEG] = force
         st[S_FORCE_FILT] = force
         st[S_STARTED] = 1.0
-    a = dt / (g[G_VELOCITY_FILTER] + dt)
-    st[S_DFILT] += a * ((x - st[S_XPREV]) / dt - st[S_DFILT])
-    st[S_XPREV] = x
+    filter_rate(st, x, g[G_VELOCITY_FILTER], dt)
     v = st[S_DFILT]
     a_r = (vr - st[S_VR_PREV]) / dt
     st[S_VR_PREV] = vr

@@ -6,7 +6,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .common import integrate_allowed, opening_command, sat
+from ..plant.model import dead_zone
+from .common import filter_rate, integrate_allowed, opening_command, sat
 from .design import drift_speed, filter_pressures, full_opening_speed
 from .layout import (DM_KVR, DM_KVS, DM_N, DM_PS, DM_UVR, DM_UVS, G_ALPHA, G_BETA, G_E_SCALE,
                      G_EPS, G_K1, G_K2, G_K3, G_PHI, G_PRED_FILTER, G_PRED_GAIN, G_USE_RBF,
@@ -76,16 +77,9 @@ def prediction_error(st: np.ndarray, g: np.ndarray, d: np.ndarray, x: float, p1f
     previous command (the guard's, held over this sample), so an opening the dead-zone
     inverse swallows predicts no motion; ``f1_hat`` is the previous sample's estimate.
     """
-    u = st[S_LAST_U]
-    xv = 0.0
-    if u > d[DM_UVS]:
-        xv = (u - d[DM_UVS]) * d[DM_KVS]
-    elif u < d[DM_UVR]:
-        xv = (u - d[DM_UVR]) * d[DM_KVR]
+    xv = dead_zone(st[S_LAST_U], d[DM_UVR], d[DM_UVS], d[DM_KVR], d[DM_KVS])
     model = drift_speed(p1f, p2f, d) + xv * full_opening_speed(p1f, p2f, xv >= 0.0, d) \
         + st[S_DHAT]
-    a = dt / (g[G_PRED_FILTER] + dt)
-    st[S_DFILT] += a * ((x - st[S_XPREV]) / dt - st[S_DFILT])
-    st[S_XPREV] = x
-    st[S_MODEL_FILT] += a * (model - st[S_MODEL_FILT])
+    filter_rate(st, x, g[G_PRED_FILTER], dt)
+    st[S_MODEL_FILT] += dt / (g[G_PRED_FILTER] + dt) * (model - st[S_MODEL_FILT])
     return st[S_DFILT] - st[S_MODEL_FILT]

@@ -1,4 +1,5 @@
-"""Pieces shared by the laws: boundary-layer saturation, anti-windup, dead-zone inverse."""
+"""Pieces shared by the laws: boundary-layer saturation, anti-windup, the filtered rate of the
+measured position, dead-zone inverse."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .layout import DM_KVR, DM_KVS, DM_UVR, DM_UVS, G_DZ_WIDTH, G_USE_DZ
+from .layout import DM_KVR, DM_KVS, DM_UVR, DM_UVS, G_DZ_WIDTH, G_USE_DZ, S_DFILT, S_XPREV
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -29,6 +30,16 @@ def integrate_allowed(command: float, bound: float, push: float) -> bool:
     if command <= -bound and push < 0.0:
         return False
     return True
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def filter_rate(st: np.ndarray, x: float, tau: float, dt: float) -> None:
+    """The rod speed [m/s] from the measured position x [m], through a first-order filter of
+    time constant ``tau`` [s] (backward Euler), into ``st[S_DFILT]``; ``st[S_XPREV]`` keeps
+    x for the next sample (the caller starts both)."""
+    a = dt / (tau + dt)
+    st[S_DFILT] += a * ((x - st[S_XPREV]) / dt - st[S_DFILT])
+    st[S_XPREV] = x
 
 
 @njit(cache=True, error_model="numpy", inline="always")

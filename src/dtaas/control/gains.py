@@ -24,13 +24,13 @@ from ..errors import InputError
 from ..params import Params, check_texts, finite_number, read_toml, shown, shown_name
 from .kernel import STALE_OPEN_MARGIN
 from .plugins import ControllerSpec, is_known, resolve
-from .layout import (G_ADD_DIST, G_ADD_SURFACE, G_ALPHA, G_FORCE_FILTER, G_GAMMA_LOAD,
-                     G_PRED_FILTER, G_PRED_GAIN,
-                     G_VELOCITY_FILTER, G_BETA, G_CENTRE_RATE, G_DZ_WIDTH,
-                     G_E_SCALE, G_EPS, G_GAMMA, G_K1, G_K2, G_K3, G_KD, G_KFF, G_KI, G_KP,
-                     G_MAX_NODES, G_MERGE_DIST, G_OMEGA_C, G_OMEGA_O, G_P_FILTER, G_P_MAX, G_PHI,
-                     G_SIGMA, G_TF, G_TRACK_LIMIT, G_TRACK_SAMPLES, G_USE_DZ, G_USE_RBF,
-                     G_V_SCALE, G_WATCHDOG, G_WIDTH, G_X_MARGIN, KINDS, N_GAINS, RBF_MAX_NODES)
+from .layout import (G_ADD_DIST, G_ADD_SURFACE, G_ALPHA, G_BETA, G_CENTRE_RATE, G_DZ_WIDTH,
+                     G_E_SCALE, G_EPS, G_FORCE_FILTER, G_GAMMA, G_GAMMA_LOAD, G_K1, G_K2, G_K3,
+                     G_KD, G_KFF, G_KI, G_KP, G_MAX_NODES, G_MERGE_DIST, G_OMEGA_C, G_OMEGA_O,
+                     G_P_FILTER, G_P_MAX, G_PHI, G_PRED_FILTER, G_PRED_GAIN, G_SIGMA, G_TF,
+                     G_TRACK_LIMIT, G_TRACK_SAMPLES, G_USE_DZ, G_USE_RBF, G_V_SCALE,
+                     G_VELOCITY_FILTER, G_WATCHDOG, G_WIDTH, G_X_MARGIN, KINDS, N_GAINS,
+                     RBF_MAX_NODES)
 
 MM = 1.0e-3
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .common import integrate_allowed
+from .common import filter_rate, integrate_allowed
 from .layout import (DM_ULIM, G_KD, G_KFF, G_KI, G_KP, G_TF, S_DFILT, S_INTEG, S_STARTED, S_SURFACE,
                      S_XPREV)
 
@@ -25,9 +25,7 @@ def pid_update(st: np.ndarray, g: np.ndarray, d: np.ndarray, x: float, xr: float
         st[S_DFILT] = 0.0
         st[S_STARTED] = 1.0
     e = xr - x
-    a = dt / (g[G_TF] + dt)
-    st[S_DFILT] += a * ((x - st[S_XPREV]) / dt - st[S_DFILT])
-    st[S_XPREV] = x
+    filter_rate(st, x, g[G_TF], dt)
     u = g[G_KP] * e + g[G_KI] * st[S_INTEG] - g[G_KD] * st[S_DFILT] + g[G_KFF] * vr
     if integrate_allowed(u, d[DM_ULIM], g[G_KI] * e):
         st[S_INTEG] += e * dt

@@ -49,7 +49,7 @@ def saturate(u, limit):
 
 
 @njit(**_JIT)
-def dead_zone(u, u_vr, u_vs, k_vr, k_vs):
+def dead_zone(u: float, u_vr: float, u_vs: float, k_vr: float, k_vs: float) -> float:
     """Dead zone (paper eqs. 10-11): command [V] -> spool reference [fraction of full opening]."""
     if u > u_vs:
         return k_vs * (u - u_vs)
