@@ -39,10 +39,11 @@ def test_the_load_pressure_model_gives_the_truth_models_force_rate(opening, spee
 
 def test_the_numerical_linearisation_gives_the_analytic_pid_margins():
     """The method behind the ARC's margins, on a law whose linear model dtaas.linear derives
-    by hand: the same margins at every operating point."""
+    by hand: the same margins at every operating point, also with the kernel's active
+    damping (its high-passed pressure path in dtaas.linear)."""
     p = Params()
-    for gains in ("paper", "tuned"):
-        values = load_gains(gains).values["pid"]
+    for gains, damping in (("paper", 0.0), ("tuned", 0.0), ("paper", 0.1), ("tuned", 0.3)):
+        values = dict(load_gains(gains).values["pid"], damping_gain=damping)
         for op in operating_points(p):
             a, b = fast_margins("pid", values, p, op), numeric_margins("pid", values, p, op)
             assert b.phase_margin_deg == pytest.approx(a.phase_margin_deg, abs=0.01)

@@ -98,13 +98,15 @@ def tuned_documents():
 @pytest.mark.parametrize("cylinder", CYLINDERS)
 def test_tuned_gains_the_claims_of_paper_deviations_md(tuned_documents, cylinder):
     """docs/paper-deviations.md reports, for the tuned set (margins on the truth model, the
-    drawn-plant check, the ASMC with composite adaptation): the ASMC has the smallest error
-    of the three on `step-disturbance` and `target-disturbance` (ASMC < PID < SMC), and the
-    PID on `target` (PID < ASMC < SMC), on both cylinders."""
-    for name, order in (("step-disturbance", ("asmc", "pid", "smc")),
-                        ("target-disturbance", ("asmc", "pid", "smc")),
-                        ("target", ("pid", "asmc", "smc"))):
+    drawn-plant and tail checks, active damping, the ASMC with composite adaptation): the
+    ASMC has the smallest error of the three on `step-disturbance` and `target-disturbance`,
+    where on `target-disturbance` the paper's order ASMC < SMC < PID holds, and the SMC the
+    smallest on `target`, where the ASMC has the largest, on both cylinders."""
+    for name, first, last in (("step-disturbance", "asmc", None),
+                              ("target-disturbance", "asmc", "pid"),
+                              ("target", "smc", "asmc")):
         doc = tuned_documents[name]
         key = PRIMARY_KEYS[doc["controllers"]["asmc"]["primary"]]
         values = {c: doc["controllers"][c][cylinder][key] for c in CONTROLLERS}
-        assert tuple(sorted(CONTROLLERS, key=values.get)) == order, (name, values)
+        order = sorted(CONTROLLERS, key=values.get)
+        assert order[0] == first and last in (None, order[-1]), (name, values)

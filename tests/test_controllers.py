@@ -80,6 +80,31 @@ def test_asmc_without_observer_matches_hand_computation():
     assert u == pytest.approx(expected, rel=1e-9)
 
 
+@pytest.mark.parametrize("kind", list(L.KINDS))
+def test_active_damping_is_the_high_passed_load_pressure(kind):
+    """Every law with damping gain k [V/MPa]: its command minus the same law's without damping
+    is -k (pL - LP(pL)), pL = p1 - n p2, LP the backward-Euler low pass of the damping filter
+    started at the first pL; a held load pressure passes out of it, a fault restarts it."""
+    k, tau = 0.15, 0.05
+    damped = Controller(kind, gains_with(kind, damping_gain=k, damping_filter=tau))
+    plain = Controller(kind)
+    a = TS / (tau + TS)
+    p2 = 6.0e6
+    low = None
+    for i, p1 in enumerate([9.0e6] * 3 + [9.5e6] * 1500):
+        m, r = Measurement(0.3 + 1e-9 * (i % 2), p1, p2), Reference(0.3002, 0.0)  # not stale
+        pl = p1 - N * p2
+        low = pl if low is None else low
+        low += a * (pl - low)
+        expected = -k * 1e-6 * (pl - low)
+        assert damped.update(m, r) - plain.update(m, r) == pytest.approx(expected, abs=1e-12), i
+    assert abs(expected) < 1e-12                          # 1.5 s at the new load: passed out
+    bad = Measurement(math.nan, 9.5e6, p2)
+    assert damped.update(bad, Reference(0.3)) == plain.update(bad, Reference(0.3)) == 0.0
+    m = Measurement(0.3, 12.0e6, p2)                      # good data again, on a new load:
+    assert damped.update(m, Reference(0.3)) == plain.update(m, Reference(0.3))   # no kick
+
+
 def test_integrate_allowed_is_conditional_integration():
     assert integrate_allowed(5.0, 10.0, 1.0)
     assert not integrate_allowed(10.0, 10.0, 1.0)

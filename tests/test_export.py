@@ -30,7 +30,7 @@ from dtaas.export.verify import (AsController, CStepper, FmuStepper, StStepper, 
                                  build_c_library, compare, record, replayed,
                                  with_bad_samples)
 from dtaas.interface import HydraulicPlant, run_with_plant  # noqa: E402
-from dtaas.control.layout import KINDS  # noqa: E402
+from dtaas.control.layout import G_GAMMA_LOAD, G_KP, KINDS  # noqa: E402
 from dtaas.scenario import builtin_names  # noqa: E402
 
 CONTROLLERS = tuple(KINDS)        # the paper's three and the ADRC baseline
@@ -249,3 +249,16 @@ def _lowered(source, folder):
 def test_the_translator_refuses_what_it_cannot_export(source, why, tmp_path):
     with pytest.raises(TranslationError, match=why):
         _lowered(source, tmp_path)
+
+
+def test_the_exported_gains_are_declared_in_si_units():
+    """The exports hold SI values, so their declared units are SI too: no mm, kN or MPa of
+    the gain files survives (the ARC's load adaptation is N/m, the damping gain V/Pa)."""
+    import re
+    from dtaas.export.naming import gain_fields
+    for controller in KINDS:
+        units = {name: unit for name, unit, _ in gain_fields(controller).values()}
+        assert not [u for u in units.values() if re.search(r"\b(mm|kN|MPa)\b", u)]
+        assert units["damping_gain"] == "V/Pa"
+    assert gain_fields("arc")[G_GAMMA_LOAD][1] == "N/m"
+    assert gain_fields("pid")[G_KP][1] == "V/m"

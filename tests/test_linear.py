@@ -46,12 +46,14 @@ def test_the_linearised_plant_holds_the_load_resonance(ops):
     assert np.allclose(light, expected, rtol=0.05)
 
 
+@pytest.mark.parametrize("damping", [0.0, 0.2])
 @pytest.mark.parametrize("controller", ["pid", "smc", "asmc"])
-def test_fast_margins_agree_with_python_control(controller, ops):
+def test_fast_margins_agree_with_python_control(controller, damping, ops):
     """The NumPy path the tuning uses and python-control's stability_margins and feedback on
-    the interconnected state-space loop give the same margins (0.5 deg, 0.2 dB)."""
+    the interconnected state-space loop give the same margins (0.5 deg, 0.2 dB), with and
+    without active damping [V/MPa]."""
     params = Params()
-    values = PAPER[controller]
+    values = dict(PAPER[controller], damping_gain=damping)
     for op in ops[::3]:
         ref = L.loop_margins(L.loop_transfer(controller, values, params, op))
         fast = L.fast_margins(controller, values, params, op)
@@ -141,12 +143,14 @@ def _bits(a) -> np.ndarray:
 
 
 def _candidates():
-    """Each law at the paper gains and at gains far from them, at two slopes and two
-    composite gains: loops stable and unstable, with and without crossings."""
+    """Each law at the paper gains and at gains far from them, with and without active
+    damping, at two slopes and two composite gains: loops stable and unstable, with and
+    without crossings."""
     rng = np.random.default_rng(7)
     for controller in ("pid", "smc", "asmc"):
-        for scale in (1.0, *10.0 ** rng.uniform(-1.5, 1.5, 2)):
-            values = dict(PAPER[controller])
+        for scale, damping in ((1.0, 0.0), (1.0, 0.1),
+                               *zip(10.0 ** rng.uniform(-1.5, 1.5, 2), (0.0, 0.4))):
+            values = dict(PAPER[controller], damping_gain=damping)
             for key in ("kp", "ki", "k1", "k3", "gamma"):
                 if key in values:
                     values[key] *= scale
@@ -163,36 +167,46 @@ def test_the_compiled_loops_are_the_array_expressions_bit_for_bit(ops):
     ts = params.simulation.sample_time
     for controller, values, slope, kg in _candidates():
         (s_ss, f_ss), (s_z, f_z) = L._law_data(controller, L._key(values), ts, slope)
+        h_ss, h_z = L._damping_data(values["damping_filter"], ts)
         for op in ops:
             (ap, bp, cp, _), _, _, pz = L._plant_data(params, op)
             coef = np.array([L.law_coefficients(controller, values, params, op, c, kg)
                              for c in (0, 1)])
+            damp = np.array([L.damping_coefficients(values, params, op)] * 2)
+            damped = values["damping_gain"] != 0.0
             i, j = op.cylinder, 1 - op.cylinder
-            ki, kj = (np.stack([coef[c][0] * s_z, coef[c][1] * f_z, coef[c][2] * f_z], axis=1)
-                      for c in (i, j))
+            if damped:
+                ki, kj = (np.stack([coef[c][0] * s_z, coef[c][1] * f_z + damp[c][1] * h_z,
+                                    coef[c][2] * f_z + damp[c][2] * h_z], axis=1)
+                          for c in (i, j))
+            else:
+                ki, kj = (np.stack([coef[c][0] * s_z, coef[c][1] * f_z, coef[c][2] * f_z],
+                                   axis=1) for c in (i, j))
             ri, rj = slice(3 * i, 3 * i + 3), slice(3 * j, 3 * j + 3)
             a, c = pz[:, rj, j], pz[:, rj, i]
             y_j = c + a * (np.sum(kj * c, axis=1) / (1.0 - np.sum(kj * a, axis=1)))[:, None]
             y_i = pz[:, ri, i] + pz[:, ri, j] * np.sum(kj * y_j, axis=1)[:, None]
             expected = -np.sum(ki * y_i, axis=1)
-            got = L._loop_response(pz, i, coef, s_z, f_z)
+            got = L._loop_response(pz, i, coef, s_z, f_z, damp, h_z)
             assert np.array_equal(_bits(got), _bits(expected)), (controller, op.name)
             n = ap.shape[0]
-            blocks = [s_ss, f_ss, f_ss]
+            blocks = [s_ss, f_ss, f_ss] + ([h_ss, h_ss] if damped else [])
+            rows = [0, 1, 2, 1, 2][:len(blocks)]
             m = sum(b[0].shape[0] for b in blocks)
             a_cl = np.zeros((n + 2 * m, n + 2 * m))
             a_cl[:n, :n] = ap
             o = n
             for cyl in (0, 1):
                 sel, bcol = cp[3 * cyl:3 * cyl + 3], bp[:, [cyl]]
-                for r, ((ak, bk, ck, dk), scale) in enumerate(zip(blocks, coef[cyl])):
+                scales = [*coef[cyl], *damp[cyl][1:]][:len(blocks)]
+                for r, (ak, bk, ck, dk), scale in zip(rows, blocks, scales):
                     q = ak.shape[0]
                     a_cl[:n, :n] += scale * dk[0, 0] * bcol @ sel[[r]]
                     a_cl[o:o + q, o:o + q] = ak
                     a_cl[o:o + q, :n] = bk @ sel[[r]]
                     a_cl[:n, o:o + q] = scale * bcol @ ck
                     o += q
-            got = L._closed_loop_matrix(ap, bp, cp, *s_ss, *f_ss, coef)
+            got = L._closed_loop_matrix(ap, bp, cp, *s_ss, *f_ss, coef, *h_ss, damp)
             assert np.array_equal(_bits(got), _bits(a_cl)), (controller, op.name)
 
 
@@ -237,8 +251,10 @@ def test_the_compiled_crossing_search_is_the_numpy_one_bit_for_bit(ops):
         for op in ops[::3]:
             coef = np.array([L.law_coefficients(controller, values, params, op, c, kg)
                              for c in (0, 1)])
+            damp = np.array([L.damping_coefficients(values, params, op)] * 2)
+            h_z = L._damping_data(values["damping_filter"], ts)[1]
             responses.append(L._loop_response(L._plant_data(params, op)[3], op.cylinder,
-                                              coef, *law))
+                                              coef, *law, damp, h_z))
     rng = np.random.default_rng(0)
     for n in range(300):
         poles = rng.uniform(0.3, 0.999, 4) * np.exp(1j * rng.uniform(0.0, 3.1, 4))

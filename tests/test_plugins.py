@@ -64,6 +64,25 @@ def test_compiled_plugin_with_its_extra_off_is_the_builtin_pid_bit_for_bit(scena
         assert np.array_equal(getattr(run, name), getattr(ref, name)), name
 
 
+@pytest.mark.parametrize("scenario", ["target", "sine"])
+def test_compiled_plugin_with_its_feedback_is_the_builtin_pid_with_active_damping(scenario,
+                                                                                 tmp_path):
+    """The example's dynamic pressure feedback, written apart, is the kernel's active damping
+    (dtaas.control.kernel) bit for bit where the valve does not saturate (the plugin's
+    anti-windup sees the damped command, the built-in PID's its own)."""
+    plugins.resolve(COMPILED)
+    (tmp_path / "g.toml").write_text("[pressure-pid]\nk_dpf = 0.15\ntau_p = 0.05\n"
+                                     "[pid]\ndamping_gain = 0.15\ndamping_filter = 0.05\n",
+                                     encoding="utf-8")
+    gains = load_gains(tmp_path / "g.toml")
+    sc = load_scenario(scenario)
+    ref, run = simulate(sc, "pid", gains=gains), simulate(sc, "pressure-pid", gains=gains)
+    assert np.max(np.abs(ref.u)) < 9.0
+    assert np.max(np.abs(ref.u - simulate(sc, "pid").u)) > 1e-3        # the damping acts
+    for name in ("u", "x", "p1", "fault"):
+        assert np.array_equal(getattr(run, name), getattr(ref, name)), name
+
+
 def test_pressure_feedback_changes_the_run():
     sc = load_scenario("step-disturbance")
     on, off = simulate(sc, COMPILED), simulate(sc, "pid")
@@ -291,7 +310,7 @@ def test_a_plugin_is_judged_by_the_tunings_runs_and_margins(ref, extra):
     from dtaas.tuning import evaluate
     spec = plugins.resolve(ref)
     ours = evaluate(spec.name, {**PAPER_PID, **extra}, full=True)
-    builtin = evaluate("pid", PAPER_PID, full=True)
+    builtin = evaluate("pid", PAPER_PID, full=True, overrides={"damping_gain": 0.0})
     assert ours.simulated and ours.mae_mm == builtin.mae_mm and ours.detuned == builtin.detuned
     if spec.form == "python":
         assert math.isnan(ours.margins.phase_margin_deg)

@@ -152,23 +152,27 @@ def test_a_base_plant_whose_draws_are_invalid_is_a_one_line_error(tmp_path, caps
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("scenario", ["target", "step-disturbance"])
 @pytest.mark.parametrize("draw", ["model", "heavy-soft"])
-def test_tuned_controllers_stay_quiet_on_100_drawn_plants(draw):
-    """The quiet-control targets (docs/robustness.md), `target`, seed 0, tuned gains: no
-    controller chatters above 0.1 V per sample on more than 2 of 100 plants, and the ASMC's
-    90th percentile of the mean error is at most 1 mm on both rods (about 1 min per draw)."""
+def test_tuned_controllers_stay_quiet_on_100_drawn_plants(draw, scenario):
+    """The quiet-control targets (docs/robustness.md), seed 0, tuned gains: no controller
+    chatters above 0.1 V per sample, or holds a rod in a limit cycle, on more than 2 of 100
+    plants, on `target` and under the null shift of `step-disturbance`; the ASMC's 90th
+    percentile of the `target` mean error is at most 1 mm on both rods (1-2 min each)."""
     from dtaas.batch import Job, run_batch
     from dtaas.control.layout import KINDS
     plants = draw_plants(P, 100, 0, draw)
-    jobs = [Job("target", c, plants[i], "tuned", i, P) for i in range(100)
-            for c in KINDS]
+    jobs = [Job(scenario, c, plants[i], "tuned", i, P) for i in range(100) for c in KINDS]
     results = run_batch(jobs, 2)
     for c in KINDS:
         runs = [r for job, r in zip(jobs, results) if job.controller == c]
         assert all(r["error"] is None for r in runs)
         loud = sum(max(r["metrics"][cyl]["chattering_v"] for cyl in ("front", "rear")) > 0.1
                    for r in runs)
-        assert loud <= 2, (c, loud)
-    asmc = [r["metrics"] for job, r in zip(jobs, results) if job.controller == "asmc"]
-    for cyl in ("front", "rear"):
-        assert np.percentile([m[cyl]["mean_abs_error_mm"] for m in asmc], 90) <= 1.0
+        cycling = sum(any(r["limit_cycle"][cyl]["limit_cycle"] for cyl in ("front", "rear"))
+                      for r in runs)
+        assert loud <= 2 and cycling <= 2, (c, loud, cycling)
+    if scenario == "target":
+        asmc = [r["metrics"] for job, r in zip(jobs, results) if job.controller == "asmc"]
+        for cyl in ("front", "rear"):
+            assert np.percentile([m[cyl]["mean_abs_error_mm"] for m in asmc], 90) <= 1.0

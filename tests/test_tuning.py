@@ -180,7 +180,8 @@ def test_tuned_gains_pass_chattering_and_detuned_plant_checks(tuned, controller)
     for name, det in ev.detuned.items():
         assert det["finite"] and not det["fault"], name
         assert max(det["chattering_v"]) <= T.CHATTER_MAX_V, name
-    assert len(ev.drawn) == T.ROBUST_PLANTS * len(T.ROBUST_DRAWS) * len(T.ROBUST_SCENARIOS)
+    assert len(ev.drawn) == (T.ROBUST_PLANTS * len(T.ROBUST_DRAWS) * len(T.ROBUST_SCENARIOS)
+                             + T.TAIL_PLANTS * len(T.TAIL_SCENARIOS))
     for run in ev.drawn:
         assert not run["fault"] and not any(run["limit_cycle"])
         assert max(run["chattering_v"]) <= T.ROBUST_CHATTER_MAX_V
@@ -233,15 +234,49 @@ def test_detuned_check_rejects_a_loop_that_relies_on_the_nominal_plant():
 
 
 def test_drawn_plant_check_rejects_a_pid_the_load_resonance_destabilises():
-    """The PID shipped before the drawn-plant check (kp 0.838 V/mm) meets every check on
-    the tuned-for and the detuned plant, but on the softer, higher-gain drawn plants its loop
-    pushes the load resonance unstable and buzzes through the sine at over 0.1 V/sample."""
+    """The PID shipped before the drawn-plant check (kp 0.838 V/mm), without the active
+    damping, meets every check on the tuned-for and the detuned plant, but on the softer,
+    higher-gain drawn plants its loop pushes the load resonance unstable and buzzes through
+    the sine at over 0.1 V/sample (and on the tail it cycles)."""
     x = {"kp": 0.838, "ki": 8.97, "kd": 2.64e-05, "velocity_feedforward": 0.0373}
-    ev = T.evaluate("pid", x)
+    ev = T.evaluate("pid", x, overrides={"damping_gain": 0.0})
     assert ev.simulated and ev.margins.meets(T.PM_MIN_DEG, T.GM_MIN_DB)
-    assert set(ev.violations) == {"drawn plants: chattering"}, ev.violations
+    assert set(ev.violations) == {"drawn plants: chattering", "drawn plants: limit cycle"}
     loud = [r for r in ev.drawn if max(r["chattering_v"]) > T.ROBUST_CHATTER_MAX_V]
     assert 0 < len(loud) < len(ev.drawn)
+    assert {r["plants"] for r in loud} == {"drawn", "tail"}
+
+
+def test_the_tail_check_rejects_a_pid_that_cycles_only_on_the_tail():
+    """With the active damping the margins admit a PID of kp 0.904 V/mm (tuned before the
+    tail check): quiet on the tuned-for, the detuned and the 24 drawn plants, it holds 3 of
+    the 8 tail plants in a limit cycle after the null shift and buzzes on the tail's sine."""
+    x = {"kp": 0.904, "ki": 9.24, "kd": 0.00016, "velocity_feedforward": 0.0373}
+    ev = T.evaluate("pid", x)
+    assert ev.simulated and ev.margins.meets(T.PM_MIN_DEG, T.GM_MIN_DB)
+    assert set(ev.violations) == {"drawn plants: limit cycle", "drawn plants: chattering"}
+    bad = [r for r in ev.drawn
+           if any(r["limit_cycle"]) or max(r["chattering_v"]) > T.ROBUST_CHATTER_MAX_V]
+    assert bad and all(r["plants"] == "tail" for r in bad)
+    assert sum(any(r["limit_cycle"]) for r in bad if r["scenario"] == "tune-disturbance") == 3
+    # without the damping the same gains fail the gain margin: the damping is what admits them
+    assert "gain margin" in T.evaluate("pid", x, overrides={"damping_gain": 0.0}).violations
+
+
+def test_the_tail_is_the_pool_plants_with_the_most_flow_per_friction():
+    from dtaas.robustness import draw_plants
+    base = Params()
+    pool = draw_plants(base, T.TAIL_POOL, T.DEFAULT_SEED, T.TAIL_DRAW)
+    tail = T.tail_params(base, T.DEFAULT_SEED)
+    index = sorted(T.flow_per_friction(p) for p in pool)
+    assert [T.flow_per_friction(p) for p in tail] == index[::-1][:T.TAIL_PLANTS]
+    p = tail[0]
+    flow = (p.valve.discharge_coefficient * p.valve.port_area
+            * (2.0 * p.supply.supply_pressure / p.fluid.density) ** 0.5)      # m^3/s
+    assert T.flow_per_friction(p) == pytest.approx(flow / p.friction.coulomb, rel=1e-12)
+    # the tail holds the draw's largest valves and lightest friction
+    assert min(q.valve.port_area for q in tail) > np.median([q.valve.port_area for q in pool])
+    assert max(q.friction.coulomb for q in tail) < np.median([q.friction.coulomb for q in pool])
 
 
 def test_drawn_plants_come_from_the_tuning_seed_not_the_study_seed():

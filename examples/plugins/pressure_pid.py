@@ -7,6 +7,10 @@ constant ``tau_p`` [s] is fed back with the gain ``k_dpf`` [V/MPa]. The high-pas
 static load out (no droop under a held weight); what remains acts like a damper across the
 oil column. With ``k_dpf = 0`` the law is the built-in PID, operation for operation.
 
+The built-in laws have the same feedback as their ``damping_gain`` and ``damping_filter``
+(in the kernel, for all five); this file shows how a law with its own pressure path is
+written as a plugin, and tests/test_plugins.py checks that both give the same run.
+
 Run it with ``dtaas compare target --controllers pid,examples/plugins/pressure_pid.py:LAW``
 (docs/plugins.md).
 """

@@ -14,7 +14,8 @@ rather than on the controllers' first-order design model:
 * **Controllers.** Each law's linear part from its cylinder's measurements to the spool
   reference it commands (:func:`controller_model`), including for the SMC and ASMC the
   division by the design gain ``g`` evaluated on the filtered pressures (the pressure
-  feedback that cancels the valve's damping when unfiltered).
+  feedback that cancels the valve's damping when unfiltered), and the active damping every
+  law may add (:func:`damping_coefficients`: the high-passed load pressure).
 * **Dead zone.** The command reaches the spool through the dead zone. The PID and the SMC
   see its slope beyond the band (gain 1 relative to it); the ASMC's dead-zone inverse followed
   by the dead zone has a local gain from 0 inside the smoothing band up to
@@ -342,6 +343,29 @@ def adrc_speed_law(values: dict[str, Any], ts: float) -> control.TransferFunctio
     return -control.tf(control.ss(a, b, a[2:3], b[2:3], ts))
 
 
+def _damping_path(tau: float, ts: float) -> control.TransferFunction:
+    """The active damping's high pass: the load pressure minus its low pass
+    (:func:`_first_order_filter`, time constant ``tau`` [s]),
+    ``(1 - a)(z - 1) / (z - (1 - a))``."""
+    a = ts / (tau + ts)
+    return control.tf([1.0 - a, -(1.0 - a)], [1.0, -(1.0 - a)], ts)
+
+
+def damping_coefficients(values: dict[str, Any], params: Params, op: OperatingPoint,
+                         design: Params | None = None) -> tuple[float, float, float]:
+    """``(0, d_p1, d_p2)``: the active damping's part of ``d xv_cmd`` per Pa of ``p1``, ``p2``
+    through the high pass ``H`` (:func:`_damping_path`), ``-k_v k_d (1, -n)``: ``k_d`` the
+    damping gain [V/Pa], ``n`` the design model's area ratio, ``k_v`` the plant's dead-zone
+    slope on the operating side (the damping's volts reach the valve after any dead-zone
+    inverse); zeros without damping."""
+    k = values.get("damping_gain", 0.0) * 1.0e-6                  # V/MPa -> V/Pa
+    if k == 0.0:
+        return 0.0, 0.0, 0.0
+    cyl = (design or params).cylinder
+    slope = params.valve.slope_upper if op.direction == "extend" else params.valve.slope_lower
+    return 0.0, -slope * k, slope * k * cyl.area_rod / cyl.area_cap
+
+
 def _key(values: dict[str, Any]) -> tuple:
     return tuple(sorted((k, v) for k, v in values.items()))
 
@@ -425,6 +449,7 @@ def controller_model(controller: str, values: dict[str, Any], params: Params,
       demanded opening at the operating point and ``d g = (dg/dp1 d p1f + dg/dp2 d p2f)``;
       ``v_d`` also holds the drift ``-f = Ci (p1f - p2f) / A1``. The ASMC's output is scaled
       by ``composite_gain`` (:func:`dead_zone_composite_gain_range`).
+    * Every law: the active damping's high pass on ``p1``, ``p2`` (:func:`damping_coefficients`).
     ``surface_slope`` [1/s]: the reaching terms' slope (default: at ``|s| = phi``);
     ``design``: what the law believes (default: the plant ``params``).
     """
@@ -432,7 +457,12 @@ def controller_model(controller: str, values: dict[str, Any], params: Params,
     s_path, f_path = _law_parts(controller, _key(values), ts, surface_slope)
     cx, c1, c2 = law_coefficients(controller, values, params, op, cylinder, composite_gain,
                                   design)
-    return _row([cx * s_path, c1 * f_path, c2 * f_path],
+    parts = [cx * s_path, c1 * f_path, c2 * f_path]
+    _, e1, e2 = damping_coefficients(values, params, op, design)
+    if e1 != 0.0:
+        h_path = _damping_path(values["damping_filter"], ts)
+        parts[1:] = [c1 * f_path + e1 * h_path, c2 * f_path + e2 * h_path]
+    return _row(parts,
                 dict(inputs=[f"y[{3 * cylinder + r}]" for r in range(3)],
                      outputs=[f"xv_cmd[{cylinder}]"]))
 
@@ -600,6 +630,12 @@ def _filter_data(controller: str, pressure_filter: float | None, ts: float) -> t
     return _system_data(_pressure_path(controller, pressure_filter, ts), ts)
 
 
+@functools.lru_cache(maxsize=16)
+def _damping_data(tau: float, ts: float) -> tuple:
+    """:func:`_system_data` of :func:`_damping_path` (time constant ``tau`` [s])."""
+    return _system_data(_damping_path(tau, ts), ts)
+
+
 @functools.lru_cache(maxsize=256)
 def _law_data(controller: str, key: tuple, ts: float, surface_slope: float | None) -> tuple:
     """State-space matrices and responses on :func:`_frequency_points` of :func:`_law_parts`:
@@ -640,14 +676,16 @@ def _cdiv(a, b):
 
 
 @njit(cache=True, error_model="numpy")
-def _loop_response(pz, i, coef, s_z, f_z):
+def _loop_response(pz, i, coef, s_z, f_z, damp, h_z):
     """``L(z) = -K_i P_i`` of cylinder ``i``'s loop with the other loop closed, at every
     frequency of the grid (compiled: the tuning evaluates thousands of loops).
 
     ``pz`` (len(grid), 6, 2): the sampled plant's response from the spool commands to
     ``x, p1, p2`` of each cylinder [m, Pa per unit opening]; ``coef`` (2, 3): each cylinder's
     :func:`law_coefficients`; ``s_z``, ``f_z``: the responses of the law's position path and
-    pressure filter. Law of cylinder ``c``: ``K_c = coef[c] * (S, F, F)``. The other cylinder
+    pressure filter. Law of cylinder ``c``: ``K_c = coef[c] * (S, F, F)``, plus
+    ``damp[c] * (0, H, H)`` with ``h_z`` the damping's high pass where ``damp`` (2, 3,
+    :func:`damping_coefficients`) is not all zero. The other cylinder
     ``j``'s outputs with its loop closed: ``y_j = (I - a K_j)^-1 c`` with ``a = P[j, j]``,
     ``c = P[j, i]`` (Sherman-Morrison, ``K_j`` a rank-one loop); cylinder ``i``'s:
     ``y_i = P[i, i] + P[i, j] K_j y_j``. Every product, quotient and sum in the order and
@@ -658,11 +696,15 @@ def _loop_response(pz, i, coef, s_z, f_z):
     ki = np.empty(3, dtype=np.complex128)
     kj = np.empty(3, dtype=np.complex128)
     y_j = np.empty(3, dtype=np.complex128)
+    damped = np.any(damp != 0.0)
     for k in range(pz.shape[0]):
         for r in range(3):
             part = s_z[k] if r == 0 else f_z[k]
             ki[r] = _cmul(complex(coef[i, r], 0.0), part)
             kj[r] = _cmul(complex(coef[j, r], 0.0), part)
+            if damped and r > 0:
+                ki[r] += _cmul(complex(damp[i, r], 0.0), h_z[k])
+                kj[r] += _cmul(complex(damp[j, r], 0.0), h_z[k])
         num = (_cmul(kj[0], pz[k, 3 * j, i]) + _cmul(kj[1], pz[k, 3 * j + 1, i])
                + _cmul(kj[2], pz[k, 3 * j + 2, i]))
         den = (_cmul(kj[0], pz[k, 3 * j, j]) + _cmul(kj[1], pz[k, 3 * j + 1, j])
@@ -704,13 +746,16 @@ def _close_block(a_cl, o, ap_n, bp, cp, cyl, r, ak, bk, ck, dk, scale):
 
 
 @njit(cache=True, error_model="numpy")
-def _closed_loop_matrix(ap, bp, cp, a_s, b_s, c_s, d_s, a_f, b_f, c_f, d_f, coef):
+def _closed_loop_matrix(ap, bp, cp, a_s, b_s, c_s, d_s, a_f, b_f, c_f, d_f, coef,
+                        a_h, b_h, c_h, d_h, damp):
     """State matrix of the sampled plant ``(ap, bp, cp)`` with both cylinders' laws closed
     (compiled). The law of cylinder ``c`` acts on ``y_c = cp[3c:3c+3] x_p`` through its blocks
-    ``(S, F, F)`` scaled by ``coef[c]``:
+    ``(S, F, F)`` scaled by ``coef[c]``, and where ``damp`` is not all zero the damping's
+    ``(H, H)`` on the pressures scaled by ``damp[c, 1:]``:
     ``x_p' = Ap x_p + Bp_c (C_k x_k + D_k y_c)``, ``x_k' = A_k x_k + B_k y_c``."""
     n = ap.shape[0]
-    size = n + 2 * (a_s.shape[0] + 2 * a_f.shape[0])
+    damped = np.any(damp != 0.0)
+    size = n + 2 * (a_s.shape[0] + 2 * a_f.shape[0] + (2 * a_h.shape[0] if damped else 0))
     a_cl = np.zeros((size, size))
     a_cl[:n, :n] = ap
     o = n
@@ -718,6 +763,9 @@ def _closed_loop_matrix(ap, bp, cp, a_s, b_s, c_s, d_s, a_f, b_f, c_f, d_f, coef
         o = _close_block(a_cl, o, n, bp, cp, cyl, 0, a_s, b_s, c_s, d_s, coef[cyl, 0])
         for r in (1, 2):
             o = _close_block(a_cl, o, n, bp, cp, cyl, r, a_f, b_f, c_f, d_f, coef[cyl, r])
+        if damped:
+            for r in (1, 2):
+                o = _close_block(a_cl, o, n, bp, cp, cyl, r, a_h, b_h, c_h, d_h, damp[cyl, r])
     return a_cl
 
 
@@ -734,9 +782,11 @@ def fast_margins(controller: str, values: dict[str, Any], params: Params, op: Op
     (s_ss, f_ss), (s_z, f_z) = _law_data(controller, _key(values), ts, surface_slope)
     coef = np.array([law_coefficients(controller, values, params, op, c, composite_gain,
                                       design) for c in (0, 1)])
+    damp = np.array([damping_coefficients(values, params, op, design)] * 2)
+    h_ss, h_z = _damping_data(values.get("damping_filter", 1.0), ts)
     pm, gm, w_gc, w_pc = margins_from_response(
-        _loop_response(pz, op.cylinder, coef, s_z, f_z), omega)
-    a_cl = _closed_loop_matrix(ap, bp, cp, *s_ss, *f_ss, coef)
+        _loop_response(pz, op.cylinder, coef, s_z, f_z, damp, h_z), omega)
+    a_cl = _closed_loop_matrix(ap, bp, cp, *s_ss, *f_ss, coef, *h_ss, damp)
     r = float(np.max(np.abs(np.linalg.eigvals(a_cl))))
     return LoopMargins(stable=r < 1.0 - STABILITY_TOLERANCE, phase_margin_deg=pm,
                        gain_margin_db=gm, crossover_rad_s=w_gc, phase_crossover_rad_s=w_pc,

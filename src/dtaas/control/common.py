@@ -1,5 +1,5 @@
 """Pieces shared by the laws: boundary-layer saturation, anti-windup, the filtered rate of the
-measured position, dead-zone inverse."""
+measured position, the low-passed load pressure of the active damping, dead-zone inverse."""
 
 from __future__ import annotations
 
@@ -8,7 +8,8 @@ import math
 import numpy as np
 from numba import njit
 
-from .layout import DM_KVR, DM_KVS, DM_UVR, DM_UVS, G_DZ_WIDTH, G_USE_DZ, S_DFILT, S_XPREV
+from .layout import (DM_KVR, DM_KVS, DM_N, DM_UVR, DM_UVS, G_DZ_WIDTH, G_USE_DZ, S_DFILT,
+                     S_PL_LOW, S_STARTED, S_XPREV)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -40,6 +41,19 @@ def filter_rate(st: np.ndarray, x: float, tau: float, dt: float) -> None:
     a = dt / (tau + dt)
     st[S_DFILT] += a * ((x - st[S_XPREV]) / dt - st[S_DFILT])
     st[S_XPREV] = x
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def filter_load_pressure(st: np.ndarray, d: np.ndarray, p1: float, p2: float, tau: float,
+                         dt: float) -> None:
+    """The load pressure ``p1 - n p2`` [Pa] (measured chamber pressures, the design model's
+    area ratio n) through a first-order low pass of time constant ``tau`` [s] (backward
+    Euler, updated before use) into ``st[S_PL_LOW]``; started at the load pressure on a law's
+    first sample (``S_STARTED`` still 0, before the law starts its own filters)."""
+    pl = p1 - d[DM_N] * p2
+    if st[S_STARTED] == 0.0:
+        st[S_PL_LOW] = pl
+    st[S_PL_LOW] += dt / (tau + dt) * (pl - st[S_PL_LOW])
 
 
 @njit(cache=True, error_model="numpy", inline="always")

@@ -24,13 +24,13 @@ from ..errors import InputError
 from ..params import Params, check_texts, finite_number, read_toml, shown, shown_name
 from .kernel import STALE_OPEN_MARGIN
 from .plugins import ControllerSpec, is_known, resolve
-from .layout import (G_ADD_DIST, G_ADD_SURFACE, G_ALPHA, G_BETA, G_CENTRE_RATE, G_DZ_WIDTH,
-                     G_E_SCALE, G_EPS, G_FORCE_FILTER, G_GAMMA, G_GAMMA_LOAD, G_K1, G_K2, G_K3,
-                     G_KD, G_KFF, G_KI, G_KP, G_MAX_NODES, G_MERGE_DIST, G_OMEGA_C, G_OMEGA_O,
-                     G_P_FILTER, G_P_MAX, G_PHI, G_PRED_FILTER, G_PRED_GAIN, G_SIGMA, G_TF,
-                     G_TRACK_LIMIT, G_TRACK_SAMPLES, G_USE_DZ, G_USE_RBF, G_V_SCALE,
-                     G_VELOCITY_FILTER, G_WATCHDOG, G_WIDTH, G_X_MARGIN, KINDS, N_GAINS,
-                     RBF_MAX_NODES)
+from .layout import (G_ADD_DIST, G_ADD_SURFACE, G_ALPHA, G_BETA, G_CENTRE_RATE, G_DAMP_FILTER,
+                     G_DAMP_GAIN, G_DZ_WIDTH, G_E_SCALE, G_EPS, G_FORCE_FILTER, G_GAMMA,
+                     G_GAMMA_LOAD, G_K1, G_K2, G_K3, G_KD, G_KFF, G_KI, G_KP, G_MAX_NODES,
+                     G_MERGE_DIST, G_OMEGA_C, G_OMEGA_O, G_P_FILTER, G_P_MAX, G_PHI,
+                     G_PRED_FILTER, G_PRED_GAIN, G_SIGMA, G_TF, G_TRACK_LIMIT, G_TRACK_SAMPLES,
+                     G_USE_DZ, G_USE_RBF, G_V_SCALE, G_VELOCITY_FILTER, G_WATCHDOG, G_WIDTH,
+                     G_X_MARGIN, KINDS, N_GAINS, RBF_MAX_NODES)
 
 MM = 1.0e-3
 
@@ -61,6 +61,14 @@ _SURFACE = {
                             "chamber pressures the design gain g is evaluated on (0: "
                             "instantaneous, which cancels the valve's damping)", lo_closed=True),
 }
+# every built-in law: active damping in the kernel (dtaas.control.kernel.controller_step)
+_DAMPING = {
+    "damping_gain": Gain(G_DAMP_GAIN, "V/MPa", 1.0e-6, "active damping: gain on the "
+                         "high-passed load pressure p1 - n p2 subtracted from the command (0: "
+                         "off)", lo_closed=True),
+    "damping_filter": Gain(G_DAMP_FILTER, "s", 1.0, "time constant of the damping's high-pass "
+                           "filter (a held load passes it only for about this long)"),
+}
 _INVERSE_ON = Gain(G_USE_DZ, "-", 1.0, "use the dead-zone inverse", boolean=True)
 _INVERSE_WIDTH = Gain(G_DZ_WIDTH, "V", 1.0, "smoothing of the dead-zone inverse", lo_closed=True)
 SCHEMA: dict[str, dict[str, Gain]] = {
@@ -85,8 +93,9 @@ SCHEMA: dict[str, dict[str, Gain]] = {
         "derivative_filter": Gain(G_TF, "s", 1.0, "time constant of the derivative filter"),
         "velocity_feedforward": Gain(G_KFF, "V s/mm", 1.0 / MM, "reference-velocity "
                                      "feed-forward (not in the paper: 0)", lo_closed=True),
+        **_DAMPING,
     },
-    "smc": dict(_SURFACE),
+    "smc": {**_SURFACE, **_DAMPING},
     "asmc": {
         **_SURFACE,
         "k2": Gain(G_K2, "1/(mm^beta s)", "beta", "power-rate reaching gain, k2 |s|^beta s"),
@@ -123,6 +132,7 @@ SCHEMA: dict[str, dict[str, Gain]] = {
                                 lo_closed=True),
         "prediction_filter": Gain(G_PRED_FILTER, "s", 1.0, "time constant of the filter of "
                                   "both speeds in the prediction error"),
+        **_DAMPING,
     },
     "adrc": {
         "omega_c": Gain(G_OMEGA_C, "rad/s", 1.0, "closed-loop bandwidth of the position loop"),
@@ -133,6 +143,7 @@ SCHEMA: dict[str, dict[str, Gain]] = {
                                        "the observer estimates the dead zone as disturbance)",
                                        boolean=True),
         "dead_zone_width": _INVERSE_WIDTH,
+        **_DAMPING,
     },
     "arc": {
         "k1": Gain(G_K1, "1/s", 1.0, "position loop gain: z2 = v - (vr - k1 z1)"),
@@ -147,6 +158,7 @@ SCHEMA: dict[str, dict[str, Gain]] = {
                                 "velocity's derivative filter", lo_closed=True),
         "dead_zone_compensation": _INVERSE_ON,
         "dead_zone_width": _INVERSE_WIDTH,
+        **_DAMPING,
     },
 }
 BUILTIN = ("paper", "tuned")

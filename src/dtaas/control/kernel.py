@@ -17,10 +17,12 @@ from numba import njit
 from .adrc import adrc_update
 from .arc import arc_update
 from .asmc import asmc_update
-from .layout import (ADRC, ARC, ASMC, DM_L, DM_ULIM, DM_UVR, DM_UVS, FAULT_NONE, FAULT_NONFINITE,
-                     FAULT_RANGE, FAULT_REFERENCE, FAULT_STALE, FAULT_TRACKING, G_TRACK_LIMIT,
-                     G_TRACK_SAMPLES, G_P_MAX, G_WATCHDOG, G_X_MARGIN, PID, S_FAULT, S_FAULT_CODE,
-                     S_LAST_P1, S_LAST_P2, S_LAST_U, S_LAST_X, S_STALE, S_STARTED, S_TRACK_COUNT,
+from .common import filter_load_pressure
+from .layout import (ADRC, ARC, ASMC, DM_L, DM_N, DM_ULIM, DM_UVR, DM_UVS, FAULT_NONE,
+                     FAULT_NONFINITE, FAULT_RANGE, FAULT_REFERENCE, FAULT_STALE, FAULT_TRACKING,
+                     G_DAMP_FILTER, G_DAMP_GAIN, G_P_MAX, G_TRACK_LIMIT, G_TRACK_SAMPLES,
+                     G_WATCHDOG, G_X_MARGIN, PID, S_FAULT, S_FAULT_CODE, S_LAST_P1, S_LAST_P2,
+                     S_LAST_U, S_LAST_X, S_PL_LOW, S_STALE, S_STARTED, S_TRACK_COUNT,
                      S_TRACK_PHASE, S_TRACK_REF, SMC)
 from .pid import pid_update
 from .smc import smc_update
@@ -118,10 +120,20 @@ def accept(st: np.ndarray, d: np.ndarray, u: float) -> float:
 @njit(cache=True, error_model="numpy", inline="always")
 def controller_step(kind: int, st: np.ndarray, g: np.ndarray, d: np.ndarray, x: float, p1: float,
                     p2: float, xr: float, vr: float, dt: float) -> float:
-    """Measured x [m], p1, p2 [Pa]; reference xr [m], vr [m/s] -> saturated command [V]."""
+    """Measured x [m], p1, p2 [Pa]; reference xr [m], vr [m/s] -> saturated command [V].
+
+    With a damping gain ``G_DAMP_GAIN`` [V/Pa] the law's command is joined by active damping
+    (dynamic pressure feedback; Merritt, *Hydraulic Control Systems*, 1967, sec. 8.6):
+    ``- k_d (pL - LP(pL))``, the load pressure ``pL = p1 - n p2`` high-passed with the time
+    constant ``G_DAMP_FILTER`` [s] (:func:`filter_load_pressure`). The high pass keeps a held
+    load out of it (no droop); at the load resonance it acts as a damper across the oil
+    columns. It is added after the law's own saturation logic, before the guard's.
+    """
     code = guard(st, g, d, x, p1, p2, xr, vr)
     if code != FAULT_NONE:
         return _fault(st, code)
+    if g[G_DAMP_GAIN] != 0.0:
+        filter_load_pressure(st, d, p1, p2, g[G_DAMP_FILTER], dt)
     if kind == PID:
         u = pid_update(st, g, d, x, xr, vr, dt)
     elif kind == SMC:
@@ -134,6 +146,8 @@ def controller_step(kind: int, st: np.ndarray, g: np.ndarray, d: np.ndarray, x: 
         u = arc_update(st, g, d, x, p1, p2, xr, vr, dt)
     else:
         u = math.nan
+    if g[G_DAMP_GAIN] != 0.0:
+        u = u - g[G_DAMP_GAIN] * (p1 - d[DM_N] * p2 - st[S_PL_LOW])
     return accept(st, d, u)
 
 

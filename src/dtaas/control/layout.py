@@ -11,7 +11,7 @@ KINDS = {"pid": PID, "smc": SMC, "asmc": ASMC, "adrc": ADRC, "arc": ARC}
 # --- state vector -----------------------------------------------------------------------------
 (S_FAULT, S_FAULT_CODE, S_LAST_X, S_LAST_P1, S_LAST_P2, S_STALE, S_SURFACE, S_DHAT, S_NODES,
  S_INTEG, S_DFILT, S_XPREV, S_STARTED, S_U, S_TRACK_COUNT, S_TRACK_REF, S_TRACK_PHASE,
- S_P1_FILT, S_P2_FILT, S_LAST_U, S_XHAT, S_FORCE_FILT, S_VR_PREV) = range(23)
+ S_P1_FILT, S_P2_FILT, S_LAST_U, S_XHAT, S_FORCE_FILT, S_VR_PREV, S_PL_LOW) = range(24)
 # S_P*_FILT: filtered pressures [Pa]
 # S_LAST_U: the guard's previous command [V] (0 V after a fault), for the stale watchdog
 # S_XHAT: the ADRC observer's position estimate z1 [m]; its total disturbance [m/s] is S_DHAT
@@ -21,9 +21,10 @@ KINDS = {"pid": PID, "smc": SMC, "asmc": ASMC, "adrc": ADRC, "arc": ARC}
 # ASMC with composite adaptation: S_DFILT the filtered measured rod speed, S_MODEL_FILT the
 # design model's speed under the held command, filtered alike [m/s]
 S_MODEL_FILT = S_FORCE_FILT
+# S_PL_LOW: the low-passed load pressure p1 - n p2 [Pa] of the active damping (kernel)
 RBF_MAX_NODES = 40
 RBF_DIM = 3                                    # network input: error, reference velocity, load p
-S_CENTRES = S_VR_PREV + 1                           # RBF_MAX_NODES x RBF_DIM centres
+S_CENTRES = S_PL_LOW + 1                            # RBF_MAX_NODES x RBF_DIM centres
 S_WEIGHTS = S_CENTRES + RBF_MAX_NODES * RBF_DIM
 N_STATE = S_WEIGHTS + RBF_MAX_NODES
 
@@ -55,7 +56,10 @@ G_OMEGA_C, G_OMEGA_O = G0, G0 + 1
 G_GAMMA_LOAD, G_FORCE_FILTER, G_VELOCITY_FILTER = G0 + 3, G0 + 4, G0 + 5
 # ASMC composite adaptation: prediction-error gain [1/s] and the speed filter [s]
 G_PRED_GAIN, G_PRED_FILTER = G0 + 21, G0 + 22
-N_GAINS = G0 + 23
+# Every built-in law: active damping (dynamic pressure feedback, kernel) gain [V/Pa] and the
+# time constant of its high-pass filter [s]
+G_DAMP_GAIN, G_DAMP_FILTER = G0 + 23, G0 + 24
+N_GAINS = G0 + 25
 
 # --- design model vector (nominal parameters only) ----------------------------------------------
 (DM_A1, DM_A2, DM_N, DM_M, DM_PS, DM_PT, DM_KFLOW, DM_KVR, DM_KVS, DM_UVR, DM_UVS, DM_ULIM,

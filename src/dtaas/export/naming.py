@@ -8,6 +8,8 @@ its ``S_`` slot in ``dtaas.control.layout``. Values are SI, as the compiled law 
 
 from __future__ import annotations
 
+import re
+
 from ..control import layout as L
 from ..control.gains import SCHEMA
 
@@ -52,6 +54,15 @@ def state_names() -> dict[int, str]:
             if k.startswith("S_") and getattr(L, k) not in STATE_ARRAYS}
 
 
+_TO_SI_UNIT = {"mm": "m", "kN": "N", "MPa": "Pa"}    # the gain files' units the exports convert
+
+
+def si_unit(unit: str) -> str:
+    """A gain file's unit in SI, as the exported values are (``V/mm`` -> ``V/m``, ``kN/m`` ->
+    ``N/m``, ``V/MPa`` -> ``V/Pa``)."""
+    return re.sub(r"\b(mm|kN|MPa)\b", lambda m: _TO_SI_UNIT[m.group(1)], unit)
+
+
 def gain_fields(controller: str) -> dict[int, tuple[str, str, str]]:
     """Gain slots of one controller -> (field name, SI unit, meaning)."""
     out = {L.G_P_MAX: PRESSURE_RANGE}
@@ -60,7 +71,7 @@ def gain_fields(controller: str) -> dict[int, tuple[str, str, str]]:
             if spec.to_si == "samples":
                 name, unit = key.removesuffix("_time") + SAMPLES_SUFFIX, "samples"
             else:
-                name, unit = key, spec.unit.replace("mm", "m")
+                name, unit = key, si_unit(spec.unit)
             doc = spec.doc + (" (1 = on, 0 = off)" if spec.boolean else "")
             out[spec.slot] = (name, unit, doc)
     return out

@@ -27,7 +27,9 @@ The method (docs/tuning.md):
   and show no sustained limit cycle. The drawn-plant check (:func:`robust_params`): on 12
   plants of each robustness draw around the tuned-for plant (the model's ranges, heavier and
   softer plants), drawn from the tuning seed, the sine of ``tune-sine`` must run fault-free,
-  with no limit cycle and chattering <= 0.1 V per sample.
+  with no limit cycle and chattering <= 0.1 V per sample; so must ``tune-sine`` and
+  ``tune-disturbance`` on the draw's tail (:func:`tail_params`: the 8 of 100 heavy-soft plants with the most valve flow
+  per newton of Coulomb friction).
 
 ``dtaas tune --out PATH`` tunes and writes a gain file (:func:`tune_all`,
 :func:`write_tuned_set`); ``python -m dtaas.tuning --ablation JSON`` tunes the ablation
@@ -47,9 +49,10 @@ from .setup import (CHATTER_MAX_V, CONTROLLERS, DEFAULT_BUDGET, DEFAULT_SEED, DE
                     DETUNED_MAX_ALLOW_M, DETUNED_MAX_RATIO, FIXED, FIXED_NOTES, GM_MIN_DB,
                     INFEASIBLE_BASE, PENALTY_WEIGHT, PM_MIN_DEG, POPULATION, ROBUST_CHATTER_MAX_V,
                     ROBUST_DRAWS, ROBUST_PLANTS, ROBUST_SCENARIOS, SEARCH_SPACE, SETTLE_BAND_M,
-                    SURFACE_POINTS, TIED, VARIANTS)
-from .scenarios import (ENDS_IN_HOLD, TUNING_SCENARIOS, detuned_params, robust_params,
-                        tuning_scenarios)
+                    SURFACE_POINTS, TAIL_DRAW, TAIL_PLANTS, TAIL_POOL, TAIL_SCENARIOS, TIED,
+                    VARIANTS)
+from .scenarios import (ENDS_IN_HOLD, TUNING_SCENARIOS, detuned_params, flow_per_friction,
+                        robust_params, tail_params, tuning_scenarios)
 from .objective import (Evaluation, PointMargins, RunSummary, design_margins, evaluate, file_keys,
                         free_values, gain_values, paper_set, run_summary)
 from .search import (initial_population, round_gains, tune, tune_all)
@@ -64,8 +67,9 @@ __all__ = [
     "DETUNED_MAX_ALLOW_M", "DETUNED_MAX_RATIO", "FIXED", "FIXED_NOTES", "GM_MIN_DB",
     "INFEASIBLE_BASE", "PENALTY_WEIGHT", "PM_MIN_DEG", "POPULATION", "ROBUST_CHATTER_MAX_V",
     "ROBUST_DRAWS", "ROBUST_PLANTS", "ROBUST_SCENARIOS", "SEARCH_SPACE",
-    "SETTLE_BAND_M", "SURFACE_POINTS", "TIED", "VARIANTS", "ENDS_IN_HOLD", "TUNING_SCENARIOS",
-    "detuned_params", "robust_params", "tuning_scenarios", "Evaluation", "PointMargins", "RunSummary",
+    "SETTLE_BAND_M", "SURFACE_POINTS", "TAIL_DRAW", "TAIL_PLANTS", "TAIL_POOL", "TAIL_SCENARIOS",
+    "TIED", "VARIANTS", "ENDS_IN_HOLD", "TUNING_SCENARIOS", "detuned_params",
+    "flow_per_friction", "robust_params", "tail_params", "tuning_scenarios", "Evaluation", "PointMargins", "RunSummary",
     "design_margins", "evaluate", "file_keys", "free_values", "gain_values", "paper_set",
     "run_summary", "initial_population", "round_gains", "tune", "tune_all", "Verification",
     "gain_file_text", "header_lines", "verify", "write_gain_file", "write_tuned_set",

@@ -15,7 +15,8 @@ from ..errors import InputError
 from ..params import Params
 from .setup import (CHATTER_MAX_V, CONTROLLERS, DEFAULT_SEED, DETUNED_MAX_ALLOW_M,
                     DETUNED_MAX_RATIO, FIXED_NOTES, GM_MIN_DB, PM_MIN_DEG, POPULATION,
-                    ROBUST_CHATTER_MAX_V, ROBUST_DRAWS, ROBUST_PLANTS, ROBUST_SCENARIOS)
+                    ROBUST_CHATTER_MAX_V, ROBUST_DRAWS, ROBUST_PLANTS, ROBUST_SCENARIOS,
+                    TAIL_DRAW, TAIL_PLANTS, TAIL_POOL, TAIL_SCENARIOS)
 from .scenarios import TUNING_SCENARIOS
 from .objective import Evaluation, PointMargins, design_margins, evaluate, file_keys
 
@@ -151,7 +152,9 @@ def header_lines(budget: int, seed: int, verification: dict[str, Verification],
         "dead zone +30 %, friction x2, mass x1.5): no fault, settles within 2 mm, "
         f"max error <= {DETUNED_MAX_RATIO:g} x nominal + {DETUNED_MAX_ALLOW_M * 1e3:g} mm,",
         f"drawn-plant check ({ROBUST_PLANTS} plants of each draw {', '.join(ROBUST_DRAWS)} "
-        f"from the seed, {', '.join(ROBUST_SCENARIOS)}): no fault,",
+        f"from the seed, {', '.join(ROBUST_SCENARIOS)};",
+        f"the {TAIL_PLANTS} of {TAIL_POOL} {TAIL_DRAW} plants with the most valve flow per "
+        f"newton of friction, {', '.join(TAIL_SCENARIOS)}): no fault,",
         f"no limit cycle, chattering <= {ROBUST_CHATTER_MAX_V:g} V/sample.",
     ]
     for c, v in verification.items():

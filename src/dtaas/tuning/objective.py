@@ -25,8 +25,8 @@ from ..simulate import plugin_args, prepare, run_prepared, simulate
 from .setup import (CHATTER_MAX_V, DEFAULT_SEED, DETUNED_MAX_ALLOW_M, DETUNED_MAX_RATIO, FIXED,
                     GM_MIN_DB, INFEASIBLE_BASE, PENALTY_WEIGHT, PM_MIN_DEG,
                     ROBUST_CHATTER_MAX_V, ROBUST_SCENARIOS, search_space, SETTLE_BAND_M,
-                    SURFACE_POINTS, TIED)
-from .scenarios import ENDS_IN_HOLD, detuned_params, robust_params, tuning_scenarios
+                    SURFACE_POINTS, TAIL_SCENARIOS, TIED)
+from .scenarios import ENDS_IN_HOLD, detuned_params, robust_params, tail_params, tuning_scenarios
 
 
 # ------------------------------------------------------------- linearised loop and margins
@@ -122,8 +122,9 @@ class Evaluation:
     mae_mm: dict[str, tuple[float, float]] = field(default_factory=dict)      # nominal
     chattering_v: dict[str, tuple[float, float]] = field(default_factory=dict)
     detuned: dict[str, dict[str, Any]] = field(default_factory=dict)
-    # drawn plants: per run of ROBUST_SCENARIOS x plant {"scenario", "chattering_v",
-    # "limit_cycle", "fault", "mae_mm"}
+    # drawn plants: per run of ROBUST_SCENARIOS x drawn plant and TAIL_SCENARIOS x tail plant
+    # {"plants" ("drawn" or "tail"), "scenario", "chattering_v", "limit_cycle", "fault",
+    # "mae_mm"}
     drawn: list[dict[str, Any]] = field(default_factory=list)
     violations: dict[str, float] = field(default_factory=dict)
 
@@ -134,7 +135,7 @@ class Evaluation:
 
 
 _CACHE: dict[tuple, Any] = {}
-_CACHE_SIZE = 64      # 4 scenarios x (nominal, detuned) + ROBUST_SCENARIOS x 24 drawn plants
+_CACHE_SIZE = 64      # 4 scenarios x (nominal, detuned) + 24 drawn plants + 2 x 8 of the tail
 
 
 def _inputs(scenario: Scenario, params: Params, seed: int):
@@ -310,15 +311,18 @@ def drawn_violations(controller: str, gains: GainSet, scenarios: list[Scenario],
                      params: Params, design: Params, seed: int, ev: Evaluation,
                      viol: dict[str, float]) -> None:
     """The drawn-plant check: each of :data:`ROBUST_SCENARIOS` that ``scenarios`` holds on
-    every plant of :func:`robust_params` (fills ``ev.drawn``; adds to ``viol`` per kind of
-    failure, summed over the runs, so each failing run counts as a nominal constraint does)."""
+    every plant of :func:`robust_params`, and each of :data:`TAIL_SCENARIOS` on every plant of
+    :func:`tail_params` (fills ``ev.drawn``; adds to ``viol`` per kind of failure, summed over
+    the runs, so each failing run counts as a nominal constraint does)."""
     parts = {"fault": 0.0, "limit cycle": 0.0, "chattering": 0.0}
-    runs = [(sc, plant) for sc in scenarios if sc.name in ROBUST_SCENARIOS
-            for plant in robust_params(params, seed)]
-    for scenario, plant in runs:
+    runs = [(kind, sc, plant)
+            for kind, names, plants in (("drawn", ROBUST_SCENARIOS, robust_params(params, seed)),
+                                        ("tail", TAIL_SCENARIOS, tail_params(params, seed)))
+            for sc in scenarios if sc.name in names for plant in plants]
+    for kind, scenario, plant in runs:
         run = run_summary(controller, gains, scenario, plant, design, seed)
         bad = not run.finite or run.fault
-        ev.drawn.append({"scenario": scenario.name, "chattering_v": run.chattering,
+        ev.drawn.append({"plants": kind, "scenario": scenario.name, "chattering_v": run.chattering,
                          "limit_cycle": run.limit_cycle, "fault": bad,
                          "mae_mm": tuple(v * 1e3 for v in run.mae)})
         if bad:

@@ -10,7 +10,7 @@ from typing import Any
 
 from ..control.gains import GainSet, load_gains
 from .setup import (CONTROLLERS, DEFAULT_SEED, DETUNED_MAX_ALLOW_M, DETUNED_MAX_RATIO, FIXED,
-                    ROBUST_CHATTER_MAX_V, ROBUST_SCENARIOS, VARIANTS)
+                    ROBUST_CHATTER_MAX_V, ROBUST_SCENARIOS, TAIL_SCENARIOS, VARIANTS)
 from .scenarios import ENDS_IN_HOLD
 from .files import verify
 
@@ -139,15 +139,16 @@ def verification_markdown(gains: GainSet | str = "tuned", seed: int = DEFAULT_SE
                 f" | {det['max_abs_mm'][0]:.2f} / {bound[0]:.1f}, {det['max_abs_mm'][1]:.2f} / "
                 f"{bound[1]:.1f} | {last} | {max(det['chattering_v']):.4f} |")
     out.append("")
-    out.append("| controller | drawn-plant scenario | plants | max chattering [V] | "
+    out.append("| controller | plants | scenario | runs | max chattering [V] | "
                f"plants over {ROBUST_CHATTER_MAX_V:g} V | limit cycles | faults | "
                "largest MAE [mm] (front, rear) |")
-    out.append("|---|---|---|---|---|---|---|---|")
+    out.append("|---|---|---|---|---|---|---|---|---|")
     for c, v in ver.items():
-        for sc in ROBUST_SCENARIOS:
-            runs = [r for r in v.evaluation.drawn if r["scenario"] == sc]
+        for kind, sc in ([("drawn", sc) for sc in ROBUST_SCENARIOS]
+                         + [("tail", sc) for sc in TAIL_SCENARIOS]):
+            runs = [r for r in v.evaluation.drawn if (r["plants"], r["scenario"]) == (kind, sc)]
             ch = [max(r["chattering_v"]) for r in runs]
-            out.append(f"| {c.upper()} | `{sc}` | {len(runs)} | {max(ch):.4f} | "
+            out.append(f"| {c.upper()} | {kind} | `{sc}` | {len(runs)} | {max(ch):.4f} | "
                        f"{sum(x > ROBUST_CHATTER_MAX_V for x in ch)} | "
                        f"{sum(any(r['limit_cycle']) for r in runs)} | "
                        f"{sum(r['fault'] for r in runs)} | "

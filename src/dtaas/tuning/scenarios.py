@@ -1,14 +1,17 @@
-"""The tuning scenarios (none of them a built-in scenario), the detuned and the drawn plants."""
+"""The tuning scenarios (none of them a built-in scenario), the detuned and the drawn plants,
+and the draw's tail."""
 
 from __future__ import annotations
 
 import functools
+import math
 from typing import Any
 
 from ..params import Params
 from ..robustness import draw_plants
 from ..scenario import Scenario, _parse
-from .setup import DETUNED_FACTORS, ROBUST_DRAWS, ROBUST_PLANTS
+from .setup import (DETUNED_FACTORS, ROBUST_DRAWS, ROBUST_PLANTS, TAIL_DRAW, TAIL_PLANTS,
+                    TAIL_POOL)
 
 
 # ------------------------------------------------------------------------- tuning scenarios
@@ -87,3 +90,23 @@ def robust_params(base: Params, seed: int) -> tuple[Params, ...]:
     :data:`ROBUST_DRAWS` around ``base`` (:func:`dtaas.robustness.draw_plants` from the
     tuning ``seed``; the robustness study's own plants come from its seed, 0 in the docs)."""
     return tuple(p for draw in ROBUST_DRAWS for p in draw_plants(base, ROBUST_PLANTS, seed, draw))
+
+
+def flow_per_friction(plant: Params) -> float:
+    """A plant's exposure to a load-resonance limit cycle at a hold [m^3/(s N)]: the valve's
+    flow at full opening across the whole supply, ``Cd A sqrt(2 ps / rho)``, per newton of
+    Coulomb friction. A large flow gain raises the loop gain at the resonance; a small
+    friction lets a small oscillation live where stiction would stop it."""
+    v = plant.valve
+    flow = v.discharge_coefficient * v.port_area * math.sqrt(
+        2.0 * plant.supply.supply_pressure / plant.fluid.density)
+    return flow / plant.friction.coulomb
+
+
+@functools.lru_cache(maxsize=8)
+def tail_params(base: Params, seed: int) -> tuple[Params, ...]:
+    """The draw's tail of the tuning: the :data:`TAIL_PLANTS` of :data:`TAIL_POOL` plants of
+    :data:`TAIL_DRAW` around ``base`` (from the tuning ``seed``) with the largest
+    :func:`flow_per_friction`, largest first."""
+    pool = draw_plants(base, TAIL_POOL, seed, TAIL_DRAW)
+    return tuple(sorted(pool, key=flow_per_friction, reverse=True)[:TAIL_PLANTS])

@@ -33,6 +33,15 @@ DETUNED_FACTORS: dict[str, dict[str, float]] = {     # the tuned-for plant's val
 ROBUST_DRAWS = ("model", "heavy-soft")
 ROBUST_PLANTS = 12         # per draw
 ROBUST_SCENARIOS = ("tune-sine",)
+# ... and the draw's tail (docs/tuning.md sec. 2): the TAIL_PLANTS plants of TAIL_POOL drawn
+# from the tuning seed in TAIL_DRAW with the most valve flow per newton of Coulomb friction
+# (scenarios.flow_per_friction), run through TAIL_SCENARIOS (the sine, and the null shift that
+# opens the valve at a hold): the plants on which a load-resonance limit cycle lives. The same
+# limits.
+TAIL_DRAW = "heavy-soft"
+TAIL_POOL = 100
+TAIL_PLANTS = 8
+TAIL_SCENARIOS = ("tune-sine", "tune-disturbance")
 ROBUST_CHATTER_MAX_V = 0.1   # mean |u[k] - u[k-1]| per sample, noise on
 PENALTY_WEIGHT = 10.0      # cost per unit of relative constraint violation
 SURFACE_POINTS = 4         # |s| grid of a sliding law's margins (plus 0 and the layer's edge)
@@ -70,9 +79,16 @@ SEARCH_SPACE: dict[str, tuple[tuple[str, float, float, bool], ...]] = {
             ("load_adaptation", 1.0, 1.0e4, True),     # kN/m
             ("dead_zone_width", 0.1, 1.5, True)),      # V
 }
+# Active damping (dynamic pressure feedback in the kernel, docs/tuning.md sec. 2), the same for
+# every law and held fixed, set once on 100 heavy-soft plants of the tuning seed through
+# tune-disturbance with the set tuned without it: 0.15 V/MPa is the smallest of 0, 0.05, 0.1,
+# 0.15 that leaves none of them cycling with the PID, SMC, ASMC or ARC (the ADRC's one cycling
+# plant is not a resonance).
+DAMPING = {"damping_gain": 0.15,     # V/MPa
+           "damping_filter": 0.05}   # s: high pass at 3.2 Hz, below the 12-26 Hz load resonance
 # Gains held fixed (the rest of each section keeps the paper set's value and completion).
 # SMC: k2 and k3 enter the law only as (k2 + k3) s: their sum is tuned, k2 = k3 = sum / 2.
-FIXED: dict[str, dict[str, Any]] = {"pid": {}, "smc": {}, "asmc": {}, "adrc": {}, "arc": {}}
+FIXED: dict[str, dict[str, Any]] = {law: dict(DAMPING) for law in CONTROLLERS}
 TIED = {"k2+k3": ("k2", "k3")}
 # Ablation variants, tuned by the same method: name -> (controller, overrides, keys not tuned)
 VARIANTS: dict[str, tuple[str, dict[str, Any], tuple[str, ...]]] = {
@@ -89,6 +105,8 @@ VARIANTS: dict[str, tuple[str, dict[str, Any], tuple[str, ...]]] = {
                                         "prediction_gain": 0.0},
                                ("gamma", "dead_zone_width", "prediction_gain")),
     "asmc-paper-adaptation": ("asmc", {"prediction_gain": 0.0}, ("prediction_gain",)),
+    "pid-no-damping": ("pid", {"damping_gain": 0.0}, ()),
+    "asmc-no-damping": ("asmc", {"damping_gain": 0.0}, ()),
 }
 
 
@@ -118,4 +136,6 @@ FIXED_NOTES: dict[str, str] = {
     "adrc": "pressure_filter = 0.2 s, dead-zone inverse on (docs/baselines.md)",
     "arc": "force_filter = 0.03 s, velocity_filter = 0.02 s, dead-zone inverse on "
            "(docs/baselines.md)",
+    "every law": (f"active damping {DAMPING['damping_gain']:g} V/MPa through a "
+                  f"{DAMPING['damping_filter']:g} s high pass"),
 }
