@@ -783,7 +783,7 @@ def fast_margins(controller: str, values: dict[str, Any], params: Params, op: Op
     coef = np.array([law_coefficients(controller, values, params, op, c, composite_gain,
                                       design) for c in (0, 1)])
     damp = np.array([damping_coefficients(values, params, op, design)] * 2)
-    h_ss, h_z = _damping_data(values.get("damping_filter", 1.0), ts)
+    h_ss, h_z = _damping_data(values.get("damping_filter", 1.0), ts)   # (any, if undamped)
     pm, gm, w_gc, w_pc = margins_from_response(
         _loop_response(pz, op.cylinder, coef, s_z, f_z, damp, h_z), omega)
     a_cl = _closed_loop_matrix(ap, bp, cp, *s_ss, *f_ss, coef, *h_ss, damp)

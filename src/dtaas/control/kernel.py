@@ -132,8 +132,10 @@ def controller_step(kind: int, st: np.ndarray, g: np.ndarray, d: np.ndarray, x: 
     code = guard(st, g, d, x, p1, p2, xr, vr)
     if code != FAULT_NONE:
         return _fault(st, code)
-    if g[G_DAMP_GAIN] != 0.0:
+    damping = 0.0
+    if g[G_DAMP_GAIN] != 0.0:            # before the law, which marks itself started
         filter_load_pressure(st, d, p1, p2, g[G_DAMP_FILTER], dt)
+        damping = g[G_DAMP_GAIN] * (p1 - d[DM_N] * p2 - st[S_PL_LOW])
     if kind == PID:
         u = pid_update(st, g, d, x, xr, vr, dt)
     elif kind == SMC:
@@ -146,9 +148,7 @@ def controller_step(kind: int, st: np.ndarray, g: np.ndarray, d: np.ndarray, x: 
         u = arc_update(st, g, d, x, p1, p2, xr, vr, dt)
     else:
         u = math.nan
-    if g[G_DAMP_GAIN] != 0.0:
-        u = u - g[G_DAMP_GAIN] * (p1 - d[DM_N] * p2 - st[S_PL_LOW])
-    return accept(st, d, u)
+    return accept(st, d, u - damping)
 
 
 @njit(cache=True, error_model="numpy")

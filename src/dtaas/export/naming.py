@@ -55,12 +55,13 @@ def state_names() -> dict[int, str]:
 
 
 _TO_SI_UNIT = {"mm": "m", "kN": "N", "MPa": "Pa"}    # the gain files' units the exports convert
+_FILE_UNIT = re.compile(rf"\b({'|'.join(_TO_SI_UNIT)})\b")
 
 
 def si_unit(unit: str) -> str:
     """A gain file's unit in SI, as the exported values are (``V/mm`` -> ``V/m``, ``kN/m`` ->
     ``N/m``, ``V/MPa`` -> ``V/Pa``)."""
-    return re.sub(r"\b(mm|kN|MPa)\b", lambda m: _TO_SI_UNIT[m.group(1)], unit)
+    return _FILE_UNIT.sub(lambda m: _TO_SI_UNIT[m.group(1)], unit)
 
 
 def gain_fields(controller: str) -> dict[int, tuple[str, str, str]]:

@@ -28,16 +28,16 @@ The method (docs/tuning.md):
   plants of each robustness draw around the tuned-for plant (the model's ranges, heavier and
   softer plants), drawn from the tuning seed, the sine of ``tune-sine`` must run fault-free,
   with no limit cycle and chattering <= 0.1 V per sample; so must ``tune-sine`` and
-  ``tune-disturbance`` on the draw's tail (:func:`tail_params`: the 8 of 100 heavy-soft plants with the most valve flow
-  per newton of Coulomb friction).
+  ``tune-disturbance`` on the draw's tail (:func:`tail_params`: the 8 of 100 heavy-soft
+  plants with the most valve flow per newton of Coulomb friction).
 
 ``dtaas tune --out PATH`` tunes and writes a gain file (:func:`tune_all`,
 :func:`write_tuned_set`); ``python -m dtaas.tuning --ablation JSON`` tunes the ablation
 variants, ``--verify-report GAINS`` and ``--report`` print the tables of docs/tuning.md.
 
 Modules, each with one concern: :mod:`.setup` (limits, budget, search space, variants),
-:mod:`.scenarios` (tuning scenarios, detuned and drawn plants), :mod:`.objective` (margins, runs, cost
-and constraints of a candidate), :mod:`.search` (differential evolution), :mod:`.files`
+:mod:`.scenarios` (tuning scenarios, detuned and drawn plants), :mod:`.objective` (margins,
+runs, cost and constraints of a candidate), :mod:`.search` (differential evolution), :mod:`.files`
 (verification and gain files), :mod:`.report` (the tables of docs/tuning.md) and
 ``__main__`` (``python -m dtaas.tuning``). This package re-exports their public names.
 """
@@ -69,7 +69,8 @@ __all__ = [
     "ROBUST_DRAWS", "ROBUST_PLANTS", "ROBUST_SCENARIOS", "SEARCH_SPACE",
     "SETTLE_BAND_M", "SURFACE_POINTS", "TAIL_DRAW", "TAIL_PLANTS", "TAIL_POOL", "TAIL_SCENARIOS",
     "TIED", "VARIANTS", "ENDS_IN_HOLD", "TUNING_SCENARIOS", "detuned_params",
-    "flow_per_friction", "robust_params", "tail_params", "tuning_scenarios", "Evaluation", "PointMargins", "RunSummary",
+    "flow_per_friction", "robust_params", "tail_params", "tuning_scenarios", "Evaluation",
+    "PointMargins", "RunSummary",
     "design_margins", "evaluate", "file_keys", "free_values", "gain_values", "paper_set",
     "run_summary", "initial_population", "round_gains", "tune", "tune_all", "Verification",
     "gain_file_text", "header_lines", "verify", "write_gain_file", "write_tuned_set",

@@ -24,9 +24,8 @@ from ..scenario import Scenario
 from ..simulate import plugin_args, prepare, run_prepared, simulate
 from .setup import (CHATTER_MAX_V, DEFAULT_SEED, DETUNED_MAX_ALLOW_M, DETUNED_MAX_RATIO, FIXED,
                     GM_MIN_DB, INFEASIBLE_BASE, PENALTY_WEIGHT, PM_MIN_DEG,
-                    ROBUST_CHATTER_MAX_V, ROBUST_SCENARIOS, search_space, SETTLE_BAND_M,
-                    SURFACE_POINTS, TAIL_SCENARIOS, TIED)
-from .scenarios import ENDS_IN_HOLD, detuned_params, robust_params, tail_params, tuning_scenarios
+                    ROBUST_CHATTER_MAX_V, search_space, SETTLE_BAND_M, SURFACE_POINTS, TIED)
+from .scenarios import DRAWN_SETS, ENDS_IN_HOLD, detuned_params, tuning_scenarios
 
 
 # ------------------------------------------------------------- linearised loop and margins
@@ -242,8 +241,8 @@ def evaluate(controller: str, x: dict[str, float] | None = None, *, params: Para
     """Cost and constraints of one candidate (``x``: free gains in the file's units; ``None``:
     the gains of ``base`` as they are) on the plant ``params`` (default: nominal), with the
     controllers believing ``design`` (default: the plant); the detuned check detunes the plant,
-    the drawn-plant check (:func:`drawn_violations`) runs those of ``scenarios`` that are in
-    :data:`ROBUST_SCENARIOS` on the plants drawn around it.
+    the drawn-plant check (:func:`drawn_violations`) runs those of ``scenarios`` that it names
+    on the drawn plants and the draw's tail around it.
 
     Margins first: a candidate that violates them is not simulated (its cost is
     :data:`INFEASIBLE_BASE` plus the penalty). ``full`` simulates regardless.
@@ -310,20 +309,20 @@ def evaluate(controller: str, x: dict[str, float] | None = None, *, params: Para
 def drawn_violations(controller: str, gains: GainSet, scenarios: list[Scenario],
                      params: Params, design: Params, seed: int, ev: Evaluation,
                      viol: dict[str, float]) -> None:
-    """The drawn-plant check: each of :data:`ROBUST_SCENARIOS` that ``scenarios`` holds on
-    every plant of :func:`robust_params`, and each of :data:`TAIL_SCENARIOS` on every plant of
-    :func:`tail_params` (fills ``ev.drawn``; adds to ``viol`` per kind of failure, summed over
-    the runs, so each failing run counts as a nominal constraint does)."""
+    """The drawn-plant check (:data:`~.scenarios.DRAWN_SETS`): each of ``ROBUST_SCENARIOS``
+    that ``scenarios`` holds on every plant of :func:`robust_params`, and each of
+    ``TAIL_SCENARIOS`` on every plant of :func:`tail_params` (fills ``ev.drawn``; adds to
+    ``viol`` per kind of failure, summed over the runs, so each failing run counts as a
+    nominal constraint does)."""
     parts = {"fault": 0.0, "limit cycle": 0.0, "chattering": 0.0}
-    runs = [(kind, sc, plant)
-            for kind, names, plants in (("drawn", ROBUST_SCENARIOS, robust_params(params, seed)),
-                                        ("tail", TAIL_SCENARIOS, tail_params(params, seed)))
-            for sc in scenarios if sc.name in names for plant in plants]
+    runs = [(kind, sc, plant) for kind, names, plants in DRAWN_SETS
+            for sc in scenarios if sc.name in names for plant in plants(params, seed)]
     for kind, scenario, plant in runs:
         run = run_summary(controller, gains, scenario, plant, design, seed)
         bad = not run.finite or run.fault
-        ev.drawn.append({"plants": kind, "scenario": scenario.name, "chattering_v": run.chattering,
-                         "limit_cycle": run.limit_cycle, "fault": bad,
+        ev.drawn.append({"plants": kind, "scenario": scenario.name,
+                         "chattering_v": run.chattering, "limit_cycle": run.limit_cycle,
+                         "fault": bad,
                          "mae_mm": tuple(v * 1e3 for v in run.mae)})
         if bad:
             parts["fault"] += 10.0

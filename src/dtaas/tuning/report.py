@@ -10,8 +10,8 @@ from typing import Any
 
 from ..control.gains import GainSet, load_gains
 from .setup import (CONTROLLERS, DEFAULT_SEED, DETUNED_MAX_ALLOW_M, DETUNED_MAX_RATIO, FIXED,
-                    ROBUST_CHATTER_MAX_V, ROBUST_SCENARIOS, TAIL_SCENARIOS, VARIANTS)
-from .scenarios import ENDS_IN_HOLD
+                    ROBUST_CHATTER_MAX_V, VARIANTS)
+from .scenarios import DRAWN_SETS, ENDS_IN_HOLD
 from .files import verify
 
 
@@ -144,8 +144,7 @@ def verification_markdown(gains: GainSet | str = "tuned", seed: int = DEFAULT_SE
                "largest MAE [mm] (front, rear) |")
     out.append("|---|---|---|---|---|---|---|---|---|")
     for c, v in ver.items():
-        for kind, sc in ([("drawn", sc) for sc in ROBUST_SCENARIOS]
-                         + [("tail", sc) for sc in TAIL_SCENARIOS]):
+        for kind, sc in ((kind, sc) for kind, names, _ in DRAWN_SETS for sc in names):
             runs = [r for r in v.evaluation.drawn if (r["plants"], r["scenario"]) == (kind, sc)]
             ch = [max(r["chattering_v"]) for r in runs]
             out.append(f"| {c.upper()} | {kind} | `{sc}` | {len(runs)} | {max(ch):.4f} | "

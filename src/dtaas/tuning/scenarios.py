@@ -10,8 +10,8 @@ from typing import Any
 from ..params import Params
 from ..robustness import draw_plants
 from ..scenario import Scenario, _parse
-from .setup import (DETUNED_FACTORS, ROBUST_DRAWS, ROBUST_PLANTS, TAIL_DRAW, TAIL_PLANTS,
-                    TAIL_POOL)
+from .setup import (DETUNED_FACTORS, ROBUST_DRAWS, ROBUST_PLANTS, ROBUST_SCENARIOS, TAIL_DRAW,
+                    TAIL_PLANTS, TAIL_POOL, TAIL_SCENARIOS)
 
 
 # ------------------------------------------------------------------------- tuning scenarios
@@ -110,3 +110,8 @@ def tail_params(base: Params, seed: int) -> tuple[Params, ...]:
     :func:`flow_per_friction`, largest first."""
     pool = draw_plants(base, TAIL_POOL, seed, TAIL_DRAW)
     return tuple(sorted(pool, key=flow_per_friction, reverse=True)[:TAIL_PLANTS])
+
+
+# The drawn-plant check's runs (docs/tuning.md sec. 2): (label, the tuning scenarios run, the
+# plants of a base plant and the tuning seed they run on)
+DRAWN_SETS = (("drawn", ROBUST_SCENARIOS, robust_params), ("tail", TAIL_SCENARIOS, tail_params))
