@@ -9,9 +9,11 @@ half of the cycle. Beside it, the measured time of one update of the exported C 
 machine. docs/deployment.md explains the pricing; the figures go to
 benchmarks/cycle_budget.json.
 
-Worst case: the tracking supervision's look falls on this sample, the ASMC's network is full
-(``max_nodes`` nodes, every one close enough for its exponential) and every other node merges
-into the winner in the same update (the longest merge pass there is).
+The worst case and the pricing are the package's (dtaas.export.budget, the per-CPU figures
+in dtaas/data/s7_1500.toml), the ones `dtaas export --cpu` refuses an export by: the tracking
+supervision's look falls on this sample, the ASMC's network is full (``max_nodes`` nodes,
+every one close enough for its exponential) and every other node merges into the winner in
+the same update (the longest merge pass there is).
 """
 
 from __future__ import annotations
@@ -27,34 +29,13 @@ from dtaas import Params
 from dtaas.control.gains import load_gains
 from dtaas.control.layout import KINDS
 from dtaas.export import exported_law, header, write_export
-from dtaas.export.st import block_name, structured_text
+from dtaas.export.budget import CPUS, PRICE, priced, worst_update
+from dtaas.export.st import structured_text
 from dtaas.export.st_runner import StProgram
 from dtaas.export.verify import StStepper, record
 
 CYCLE_S = 1e-3
-# typical time per instruction [s] (S7-1500 cycle and reaction times manual, A5E03461503,
-# table 3-2); the paper's CPU 1511C is taken as the 1511
-CPUS = {"1511": {"bit": 60e-9, "word": 72e-9, "fixed": 96e-9, "float": 384e-9},
-        "1513": {"bit": 40e-9, "word": 48e-9, "fixed": 64e-9, "float": 256e-9},
-        "1515": {"bit": 30e-9, "word": 36e-9, "fixed": 48e-9, "float": 192e-9},
-        "1516": {"bit": 10e-9, "word": 12e-9, "fixed": 16e-9, "float": 64e-9}}
-# what each counted operation is priced as, in instructions of those kinds: an EXP or LN as
-# 20 floating-point instructions (range reduction and a degree-10 polynomial), SQRT as 10
-# (Newton steps), EXPT as EXP + LN + 1; a user function call as 20 word instructions (no
-# published figure; measure with RUNTIME on the PLC)
-PRICE = {"float": ("float", 1), "int": ("fixed", 1), "bool": ("bit", 1), "index": ("fixed", 1),
-         "loop": ("fixed", 1), "call": ("word", 20), "EXP": ("float", 20), "LN": ("float", 20),
-         "SQRT": ("float", 10), "EXPT": ("float", 41)}
-DEFAULT = ("float", 1)           # ABS, MIN, MAX and the conversions
 CAPS = (1, 2, 3, 4, 5, 10, 15, 20, 25, 30, 40)
-INPUTS = dict(position=0.4, pressure_cap=8.0e6, pressure_rod=7.0e6, position_ref=0.4,
-              velocity_ref=0.0)
-
-
-def priced(ops: dict[str, int], cpu: str = "1511") -> float:
-    """Time [s] of the counted operations on an S7-1500 CPU."""
-    return sum(n * CPUS[cpu][PRICE.get(k, DEFAULT)[0]] * PRICE.get(k, DEFAULT)[1]
-               for k, n in ops.items())
 
 
 def observed_worst(text: str, controller: str) -> tuple[float, int]:
@@ -74,29 +55,10 @@ def observed_worst(text: str, controller: str) -> tuple[float, int]:
     return worst, nodes
 
 
-def worst_update(program: StProgram, controller: str, cap: int, params: Params) -> dict:
-    """Operation counts of the worst-case update (module docstring)."""
-    inst = program.block(block_name(controller), count_ops=True)
-    inst(**INPUTS, reset=True)                       # filters started, network empty
-    inst["st.track_phase"] = 49.0                    # the supervision looks this sample
-    if controller == "asmc":
-        inst["prm.max_nodes"] = float(cap)
-        n, ps = params.cylinder.area_rod / params.cylinder.area_cap, \
-            params.supply.supply_pressure
-        z = (0.0, 0.0, (INPUTS["pressure_cap"] - n * INPUTS["pressure_rod"]) / ps)
-        centres = inst["st.centres"]
-        for j in range(cap):
-            centres[3 * j:3 * j + 3] = z
-        inst["st.nodes"] = float(cap)
-    before = dict(inst.ops)
-    inst(**INPUTS, reset=False)
-    return {k: v - before.get(k, 0) for k, v in inst.ops.items() if v - before.get(k, 0)}
-
-
 def measured_c(controller: str, folder: Path) -> float:
     """Mean time [s] of one update of the exported C on this machine, over a recorded run
     (step-disturbance, front cylinder, tuned gains), compiled with -O2."""
-    write_export("c", controller, "tuned", out=folder)
+    write_export("c", controller, "tuned", out=folder, verify=False)
     rec = record("step-disturbance", controller, "tuned")[0]
     rec.inputs.astype("<f8").tofile(folder / "inputs.bin")
     px = f"dtaas_{controller}"

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import collections
+
 import numpy as np
 import pytest
 from hypothesis import settings
@@ -38,3 +40,12 @@ def hold():
         return y
 
     return run
+
+
+def pytest_collection_modifyitems(config, items):
+    """The regression fingerprint runs first, so a change of results shows within a minute;
+    then the modules with the most tests, which balances the two workers (pyproject.toml:
+    xdist's own reordering is off, as it would put the fingerprint anywhere)."""
+    module = lambda item: getattr(item.module, "__name__", "")   # noqa: E731
+    counts = collections.Counter(module(item) for item in items)
+    items.sort(key=lambda item: (module(item) != "test_fingerprint", -counts[module(item)]))

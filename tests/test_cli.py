@@ -13,7 +13,7 @@ def test_compare_writes_table_metrics_csv_and_figures(tmp_path, capsys):
     out = tmp_path / "step"
     assert main(["compare", "step", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "mean abs error [mm]" in printed and "ASMC vs PID [% lower]" in printed
+    assert "mean abs error [mm]" in printed and "vs PID [%]" in printed
     doc = json.loads((out / "metrics.json").read_text())
     assert doc["scenario"] == "step"
     for c in ("pid", "smc", "asmc"):
@@ -30,9 +30,9 @@ def test_compare_writes_table_metrics_csv_and_figures(tmp_path, capsys):
                 assert f"{c}_{k}_{q}" in header
     assert header[0] == "t_s" and "asmc_front_disturbance_estimate_m_per_s" in header
     assert (out / "tracking.png").stat().st_size > 10_000
-    assert sorted(p.name for p in out.iterdir()) == ["log-asmc.csv", "log-pid.csv", "log-smc.csv",
-                                                     "metrics.json", "tracking.png",
-                                                     "trajectories.csv"]
+    assert sorted(p.name for p in out.iterdir()) == ["command.png", "log-asmc.csv", "log-pid.csv",
+                                                     "log-smc.csv", "metrics.json",
+                                                     "tracking.png", "trajectories.csv"]
 
 
 def test_compare_refuses_to_overwrite_earlier_results(tmp_path, capsys):
@@ -53,8 +53,9 @@ def test_run_one_controller(tmp_path):
     doc = json.loads((out / "metrics.json").read_text())
     assert list(doc["controllers"]) == ["asmc"]
     assert "step" in doc["controllers"]["asmc"]["windows"]
-    assert sorted(p.name for p in out.iterdir()) == ["disturbance.png", "log.csv", "metrics.json",
-                                                     "tracking.png", "trajectories.csv"]
+    assert sorted(p.name for p in out.iterdir()) == ["command.png", "disturbance.png", "log.csv",
+                                                     "metrics.json", "tracking.png",
+                                                     "trajectories.csv"]
 
 
 def test_scenarios_lists_the_six_paper_scenarios_then_the_faults(capsys):
@@ -126,14 +127,15 @@ def test_report_never_turns_a_settling_inside_the_band_into_a_gain(report):
         section = text.split(f"## {name} ")[1].split("\n## ")[0]
         for cyl in ("front", "rear"):
             start = {c: ctrl[c][cyl]["settled_from_start"] for c in ("pid", "smc", "asmc")}
+            table = section.split(f"**{cyl} cylinder**\n\n")[1].split("\n\n")[0]
             for row in section.splitlines():
-                if not row.startswith(f"| settling time [s] | {cyl} |"):
+                if row.startswith("| settling time [s] |") and row in table.splitlines():
+                    cells = _cells(row)                      # PID SMC ASMC, vs PID, vs SMC
+                    pairs = [(cells[4], "pid"), (cells[5], "smc")]
+                elif row.startswith(f"| settling time [s] | {cyl} |"):
+                    pairs = [(_cells(row)[5], "pid")]        # beside the paper: vs PID
+                else:
                     continue
-                cells = _cells(row)
-                if len(cells) == 7:                          # PID SMC ASMC, vs PID, vs SMC
-                    pairs = [(cells[5], "pid"), (cells[6], "smc")]
-                else:                                        # beside the paper: vs PID
-                    pairs = [(cells[5], "pid")]
                 for cell, other in pairs:
                     if start["asmc"] or start[other]:
                         assert cell == "- (a)", (name, row)
@@ -154,9 +156,10 @@ def test_unusable_out_fails_at_once_with_one_line(tmp_path, capsys):
     blocker = tmp_path / "file"
     blocker.write_text("x")
     assert main(["compare", "step", "--out", str(blocker / "sub")]) == 2
-    captured = capsys.readouterr()
-    assert "cannot create the folder" in captured.err and captured.err.count("\n") == 1
-    assert "running" not in captured.err                     # failed before any simulation
+    err = [line for line in capsys.readouterr().err.splitlines()
+           if not line.startswith("compiling the simulator")]   # a first run's note
+    assert len(err) == 1 and "cannot create the folder" in err[0]
+    assert "running" not in "".join(err)                     # failed before any simulation
 
 
 def test_report_does_not_rank_step_large(report):
@@ -178,14 +181,15 @@ def test_report_progress_off_a_terminal_is_one_line_per_scenario(report, tmp_pat
 def test_failed_integration_is_one_line_exit_code_1_and_writes_nothing(tmp_path, capsys,
                                                                        monkeypatch):
     """A plant whose integration fails mid-run (here the loop reports a failure in sample 5)
-    gives one line naming the time, exit code 1, and no file in the output folder."""
+    gives one line naming the time, exit code 1, and no file: not even the new output
+    folder."""
     loop_module = importlib.import_module("dtaas.simulate")   # the package exports simulate()
     monkeypatch.setattr(loop_module, "closed_loop", lambda *args: 5)
     out = tmp_path / "failed"
     assert main(["run", "step", "--controller", "pid", "--out", str(out)]) == 1
     errors = [line for line in capsys.readouterr().err.splitlines() if "error" in line]
     assert len(errors) == 1 and "could not be integrated past t = 0.0050 s" in errors[0]
-    assert list(out.iterdir()) == []
+    assert not out.exists()
 
 
 def test_a_first_run_says_it_is_compiling(tmp_path, capsys, monkeypatch):

@@ -54,8 +54,10 @@ def test_without_design_params_the_provenance_says_none(tmp_path):
 
 
 def test_report_names_the_design_model_and_uses_it(design, tmp_path):
+    """A dead-zone inverse 0.4 V off is a worse design model, not a fault: the report is
+    written and no controller raises one (exit code 0, not 3)."""
     out = tmp_path / "report"
-    main(["report", "--design-params", str(design), "--out", str(out)])
+    assert main(["report", "--design-params", str(design), "--out", str(out)]) == 0
     head = (out / "report.md").read_text().splitlines()[2]
     assert f"the controllers' design model: `{design}`" in head
     doc, got = _metrics(out / "step", "asmc")

@@ -3,8 +3,8 @@
 Every built-in and fault scenario is run closed loop with the reference ``Controller``; the
 measurements and references it saw are fed to the exported C (ctypes), FMU (FMPy) and
 Structured Text (blark's parse tree, run by dtaas.export.st_runner), for each controller with
-the paper's and the tuned gains: per sample the command agrees within 1e-9 V, the fault code
-and the RBF node count are equal.
+the paper's and the tuned gains: per sample the command, the fault code and the RBF node
+count are equal, bit for bit.
 """
 
 import importlib.util
@@ -128,15 +128,14 @@ def test_c_and_fmu_in_the_loop_reproduce_simulate(scenario, controller, folder):
     p = Params()
     sc = load_scenario(scenario, p)
     ref = simulate(sc, controller, gains="tuned", params=p)
-    mae = np.abs(ref.x_meas - ref.x_ref).mean()
     law, _, lib, fmu = exported(controller, "tuned", folder)
     steppers = {"C": [CStepper(lib, law) for _ in range(2)],
                 "FMU": [FmuStepper(fmu) for _ in range(2)]}
     for name, pair in steppers.items():
         loop = run_with_plant(HydraulicPlant(p, n_samples=len(ref.t)),
                               tuple(AsController(s) for s in pair), sc, p.platform.spacing)
-        assert np.abs(loop["u"] - ref.u).max() <= 1e-9, name
-        assert abs(np.abs(loop["x_meas"] - ref.x_ref).mean() / mae - 1.0) <= 1e-3, name
+        np.testing.assert_array_equal(loop["u"], ref.u, err_msg=name)       # bit for bit
+        np.testing.assert_array_equal(loop["x_meas"], ref.x_meas, err_msg=name)
     for s in steppers["FMU"]:
         s.close()
 
@@ -171,10 +170,9 @@ def test_scl_maps_back_to_the_iec_text(controller):
     iec = structured_text(law, header(law, "plc", "nominal"))
     scl = to_scl(iec)
     assert '"Dtaas' in scl and "BEGIN" in scl and "#st." in scl and "VAR_TEMP" in scl
-    assert parse_source_code(scl).exception is not None      # blark knows no TIA syntax
-    back = parse_source_code(to_iec(scl))
-    assert back.exception is None
-    assert str(back.transform()) == str(parse_source_code(iec).transform())
+    # the SCL is the IEC text to the character (the IEC text is parsed and run by blark in
+    # test_structured_text_computes_the_reference_commands)
+    assert to_iec(scl) == iec
 
 
 def test_the_design_model_file_sets_the_exported_defaults(tmp_path):
@@ -188,14 +186,16 @@ def test_the_design_model_file_sets_the_exported_defaults(tmp_path):
 
 
 def test_export_plc_writes_blocks_that_blark_parses(tmp_path):
-    assert main(["export", "plc", "--controller", "asmc", "--out", str(tmp_path / "p")]) == 0
+    # the paper set's 25 nodes fit two cylinders in half a 1516's cycle, not a 1511's
+    assert main(["export", "plc", "--controller", "asmc", "--cpu", "1516",
+                 "--out", str(tmp_path / "p")]) == 0
     for name in ("asmc.st", "asmc-example.st"):
         text = (tmp_path / "p" / name).read_text()
         assert parse_source_code(text).exception is None, name
     text = (tmp_path / "p" / "asmc.st").read_text()
     assert "FUNCTION_BLOCK DtaasAsmc" in text
     assert ("position, pressure_cap" not in text and "    position : LREAL;" in text)
-    assert main(["export", "plc", "--controller", "asmc", "--dialect", "scl",
+    assert main(["export", "plc", "--controller", "asmc", "--dialect", "scl", "--cpu", "1516",
                  "--out", str(tmp_path / "s")]) == 0
     assert 'FUNCTION_BLOCK "DtaasAsmc"' in (tmp_path / "s" / "asmc.scl").read_text()
     assert 'ORGANIZATION_BLOCK' in (tmp_path / "s" / "asmc-example.scl").read_text()

@@ -1,5 +1,7 @@
 """Fault injection: every built-in fault scenario ends "in spec" or "fault detected and safe"."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -20,7 +22,8 @@ def test_the_fault_set_covers_the_issue():
 
 @pytest.mark.parametrize("name", FAULTS)
 @pytest.mark.parametrize("controller, gains", [("asmc", "paper"), ("pid", "tuned"),
-                                               ("smc", "tuned"), ("asmc", "tuned")])
+                                               ("smc", "tuned"), ("asmc", "tuned"),
+                                               ("adrc", "tuned"), ("arc", "tuned")])
 def test_fault_outcome_is_in_spec_or_detected_and_safe(name, controller, gains):
     r = simulate(load_scenario(name, P), controller, params=P, gains=load_gains(gains))
     o = judge(r)
@@ -76,6 +79,49 @@ def test_faults_command_prints_the_table(capsys):
     for name in FAULTS:
         assert name in out
     assert "UNSAFE" not in out and "out of spec" not in out
+
+
+ACCEPTABLE = ("in spec", "fault detected and safe")
+
+
+def _outcomes(table: str) -> dict[tuple[str, str], str]:
+    """(scenario, controller) -> outcome, from the table `dtaas faults` prints."""
+    rows = [re.split(r"\s{2,}", line.strip()) for line in table.splitlines()
+            if line.startswith("fault-")]
+    outcomes = {(r[0], r[1]): r[2] for r in rows}
+    assert len(outcomes) == len(rows)                 # each run once
+    return outcomes
+
+
+def test_the_tuned_set_passes_every_fault_with_all_five_controllers(capsys):
+    """docs/reliability.md sec. 4: with `--gains tuned --controllers pid,smc,asmc,adrc,arc`
+    all 40 runs are in spec or fault detected and safe, none in a limit cycle: exit code 0."""
+    controllers = ("pid", "smc", "asmc", "adrc", "arc")
+    assert main(["faults", "--gains", "tuned", "--controllers", ",".join(controllers)]) == 0
+    outcomes = _outcomes(capsys.readouterr().out)
+    assert set(outcomes) == {(f, c) for f in FAULTS for c in controllers}   # the 40 runs
+    assert all(o in ACCEPTABLE for o in outcomes.values()), outcomes
+
+
+@pytest.mark.parametrize("controller, plant, failing", [
+    # the paper PID is out of spec on six faults (docs/reliability.md sec. 4)
+    ("pid", None, {"out of spec"}),
+    # components rated at 18 MPa: the load step's peak, 1.055-1.065 x the 17.5 MPa relief
+    # (docs/reliability.md sec. 4), is above it; the paper ASMC passes every fault otherwise
+    ("asmc", "[supply]\nrated_pressure = 18.0e6\n", {"UNSAFE"}),
+])
+def test_faults_ends_with_exit_code_1_when_a_run_is_not_acceptable(controller, plant, failing,
+                                                                  tmp_path, capsys):
+    extra = []
+    if plant:
+        (tmp_path / "plant.toml").write_text(plant, encoding="utf-8")
+        extra = ["--params", str(tmp_path / "plant.toml")]
+    assert main(["faults", "--controllers", controller, *extra]) == 1
+    outcomes = _outcomes(capsys.readouterr().out)
+    assert len(outcomes) == len(FAULTS)
+    assert {o for o in outcomes.values() if o not in ACCEPTABLE} == failing
+    if plant:
+        assert [f for (f, _), o in outcomes.items() if o == "UNSAFE"] == ["fault-load-step"]
 
 
 @pytest.mark.parametrize("channel, amplitude", [("supply_drop", 1.0), ("supply_drop", -1.5),

@@ -8,7 +8,6 @@ import math
 import shutil
 import subprocess
 import sys
-import time
 import zipfile
 from pathlib import Path
 
@@ -117,11 +116,9 @@ def _write(out_dir: Path, source: str = SOURCE) -> Path:
 
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
-    """(source FMU, built FMU, seconds the build took)."""
+    """(source FMU, built FMU)."""
     src = _write(tmp_path_factory.mktemp("fmu"))
-    start = time.perf_counter()
-    path = build_fmu(src)
-    return src, path, time.perf_counter() - start
+    return src, build_fmu(src)
 
 
 @pytest.fixture
@@ -197,8 +194,7 @@ def test_model_description_variables(built):
 
 
 def test_built_fmu_validates(built):
-    src, path, seconds = built
-    print(f"\nbuild of one FMU: {seconds:.2f} s")
+    src, path = built
     assert path == src.with_name("pi.fmu")
     assert validate_fmu(str(path)) == []
     with zipfile.ZipFile(path) as zf:
@@ -323,24 +319,6 @@ def test_reset_input_resets(slave):
     slave.setReal(REAL_IN, _inputs(0))
     slave.doStep(0.0, TS)
     assert slave.getReal([VR["command"]])[0] == PiModel().step(*_inputs(0))
-
-
-def test_per_sample_cost(slave):
-    """One setReal + doStep + getReal through FMU2Slave: printed, it decides how many
-    samples CI can afford."""
-    _initialize(slave)
-    u = _inputs(3)
-    n = 20000
-    set_real, do_step, get_real = slave.setReal, slave.doStep, slave.getReal
-    out = [VR["command"]]
-    start = time.perf_counter()
-    for k in range(n):
-        set_real(REAL_IN, u)
-        do_step(k * TS, TS)
-        get_real(out)
-    per_sample = (time.perf_counter() - start) / n
-    print(f"\nFMU2Slave setReal+doStep+getReal: {per_sample * 1e6:.1f} us per sample")
-    assert per_sample < 5e-3
 
 
 def test_glue_compiles_without_warnings(tmp_path):

@@ -10,8 +10,8 @@ import pytest
 
 from dtaas.cli import main
 from dtaas.identify.fit import identify, parameter, prior_value
-from dtaas.identify.plan import (command_csv, experiments, scenario_text, stroke_check,
-                                 validation_experiment)
+from dtaas.identify.plan import (command_csv, command_table, experiments, scenario_text,
+                                 stroke_check, validation_experiment)
 from dtaas.identify.replay import nrmse, replay
 from dtaas.identify.report import params_text
 from dtaas.logs import RigLog, log_from_result, write_log
@@ -21,12 +21,14 @@ from dtaas.robustness import draw_plants
 from dtaas.scenario import load_scenario
 from dtaas.simulate import simulate
 
-# issue 11's tolerances: (absolute [unit] or relative, value)
-TOLERANCE = {"valve.deadzone_lower": ("abs", 0.05), "valve.deadzone_upper": ("abs", 0.05),
-             "friction.coulomb": ("rel", 0.15), "friction.viscous": ("rel", 0.25),
-             "fluid.bulk_modulus": ("rel", 0.15), "platform.mass": ("rel", 0.05),
-             "valve.spool_frequency": ("rel", 0.20)}
-FLOW_GAIN_TOLERANCE = 0.03
+# recovery tolerances: 3 x the largest error achieved on the two drawn plants of `drawn_fit`
+# (measured 2026-12-24; docs/identification.md's targets of issue 11 are 3-300 x wider):
+# (absolute [V] or relative, value)
+TOLERANCE = {"valve.deadzone_lower": ("abs", 9.8e-4), "valve.deadzone_upper": ("abs", 3.8e-4),
+             "friction.coulomb": ("rel", 8.3e-3), "friction.viscous": ("rel", 1.7e-2),
+             "fluid.bulk_modulus": ("rel", 1.5e-2), "platform.mass": ("rel", 4.2e-3),
+             "valve.spool_frequency": ("rel", 4.7e-2)}
+FLOW_GAIN_TOLERANCE = 9.4e-4
 
 
 def plan_files(folder: Path, params: Params | None = None) -> list[Path]:
@@ -83,11 +85,21 @@ def test_plan_files_play_and_keep_the_rods_in_stroke(plan, tmp_path):
         assert row["ended_early"] == 0, row
     rows = stroke_check(plan[:1], draw_plants(Params(), 3, 5))
     assert 0.0 < rows[0]["lowest"] and rows[0]["highest"] < Params().cylinder.stroke
-    text = command_csv(experiments()[1], 1e-3).splitlines()
-    assert text[0] == "t,front_u,front_hold,rear_u,rear_hold"
-    cells = [line.split(",") for line in text[1:]]
-    assert cells[0][1] == "hold" and any(c[1] not in ("hold",) for c in cells)
-    assert len(cells) == round(experiments()[1].duration / 1e-3)
+    exp = experiments()[1]
+    text = command_csv(exp, 1e-3).splitlines()
+    assert text[0] == ("t,front_u,front_closed_loop,front_hold,rear_u,rear_closed_loop,"
+                       "rear_hold")
+    cells = np.array([[float(c) for c in line.split(",")] for line in text[1:]])   # numbers
+    assert len(cells) == round(exp.duration / 1e-3)
+    t, u = command_table(exp, 1e-3)
+    held = np.isnan(u)                                   # the closed-loop holds
+    assert held[0] and not held.all() and np.allclose(cells[:, 0], t, rtol=0, atol=1e-9)
+    for first in (1, 4):                                 # front, rear: u, closed_loop, hold
+        u_cell, closed, hold = cells[:, first], cells[:, first + 1], cells[:, first + 2]
+        assert set(closed) == {0.0, 1.0} and np.array_equal(closed == 1.0, held)
+        assert np.all(u_cell[held] == 0.0)               # the held value
+        assert np.allclose(u_cell[~held], u[~held], rtol=1e-6, atol=0)
+        assert np.all(hold == exp.hold)
 
 
 def test_recovery_on_drawn_plants(drawn_fit):
@@ -128,8 +140,8 @@ def test_standard_errors_and_not_fitted_values_are_honest(drawn_fit):
 def test_validation_on_a_held_back_log(drawn_fit):
     _, _, fit, held_back = drawn_fit
     rp = replay(held_back, fit.params)
-    for cyl, values in rp.nrmse.items():
-        assert values["x"] <= 0.02, (cyl, values)
+    for cyl, values in rp.nrmse.items():      # 3 x the 7.0e-4 achieved; pressures 2.2e-2
+        assert values["x"] <= 2.1e-3, (cyl, values)
         assert values["p1"] <= 0.05 and values["p2"] <= 0.05, (cyl, values)
     # the nominal plant does worse on the same log: the test can fail
     worse = replay(held_back, Params()).nrmse
@@ -268,5 +280,6 @@ def test_bad_logs_and_options_end_with_one_line(args, tmp_path, capsys, monkeypa
     z = np.zeros((n, 2))
     write_log(Path("short.csv"), RigLog(t, z, z + 0.4, z + 8e6, z + 8e6, None, "short"))
     assert main(args) == 2
-    err = capsys.readouterr().err.strip().splitlines()
+    err = [line for line in capsys.readouterr().err.strip().splitlines()
+           if not line.startswith("compiling the simulator")]    # a first run's note
     assert len(err) == 1 and "error" in err[0], err

@@ -252,3 +252,95 @@ def test_run_writes_a_log_that_reads_back_as_the_results_arrays(tmp_path, fmt):
                       ("p2", r.p2_meas), ("ref", r.x_ref)):
         assert np.array_equal(getattr(log, name), arr), name
     assert log.sample_time == pytest.approx(Params().simulation.sample_time, rel=1e-9)
+
+
+# --- what identify and replay check (dtaas.identify.checks) ---------------------------------
+
+LEVELS = """
+name = "levels"
+duration = 2.6
+controller = "pid"
+ranked = false
+
+[reference]
+front = { kind = "constant", value = 0.4 }
+rear = { kind = "constant", value = 0.4 }
+
+[[open_loop]]
+start = 0.5
+stop = 2.5
+safe_stroke = [0.1, 0.7]
+front = { shape = "steps", times = [0.5, 0.8, 1.0, 1.3, 1.5, 1.8, 2.0, 2.3], values = [3.0, 0, -3.2, 0, 5.0, 0, -5.3, 0] }
+rear = { shape = "steps", times = [0.5, 0.8, 1.0, 1.3, 1.5, 1.8, 2.0, 2.3], values = [-3.2, 0, 3.0, 0, -5.3, 0, 5.0, 0] }
+
+[[window]]
+name = "all"
+start = 0.0
+band = 0.001
+"""
+
+
+@pytest.fixture(scope="module")
+def levels_log(tmp_path_factory) -> RigLog:
+    """A 2.6 s run with four open-loop levels beyond the dead zone per cylinder."""
+    path = tmp_path_factory.mktemp("levels") / "levels.toml"
+    path.write_text(LEVELS, encoding="utf-8")
+    return log_from_result(simulate(load_scenario(path), "pid"))
+
+
+def _decimated(log: RigLog) -> RigLog:
+    return dataclasses.replace(log, t=log.t[::2], u=log.u[::2], x=log.x[::2], p1=log.p1[::2],
+                               p2=log.p2[::2], ref=log.ref[::2])
+
+
+def _reversed_front(log: RigLog) -> RigLog:
+    return dataclasses.replace(log, u=log.u * np.array([-1.0, 1.0]))
+
+
+@pytest.mark.parametrize("command", ["identify", "replay"])
+@pytest.mark.parametrize("bad, expected", [
+    (_decimated, ["column t: the step is 0.002 s (500 Hz)", "sample time is 0.001 s",
+                  "log every controller cycle", "[simulation] sample_time"]),
+    (lambda log: dataclasses.replace(log, t=log.t * 1000.0),
+     ["column t: the step is 1,", "t is in s, not ms"]),
+    (_reversed_front, ["the front rod moves against its command on 4 of 4 open-loop levels",
+                       "a positive front_u must extend the rod", "polarity"]),
+])
+def test_identify_and_replay_refuse_a_log_off_the_model_in_one_line(levels_log, tmp_path,
+                                                                    capsys, command, bad,
+                                                                    expected):
+    """Refused before any work: a 500 Hz log (the fit's intervals missed the truth), t in ms
+    (was 'a non-finite state'), a valve of reversed polarity (was a fit failing after 90 s)."""
+    log = tmp_path / "bad.csv"
+    write_log(log, bad(levels_log))
+    out = tmp_path / ("fit" if command == "identify" else "replay")
+    args = [command, str(log), "--out", str(out / "fit.toml" if command == "identify" else out)]
+    assert main(args) == 2
+    err = [line for line in capsys.readouterr().err.splitlines()
+           if not line.startswith("compiling the simulator")]
+    assert len(err) == 1 and err[0].startswith(f"dtaas: error: {log}: "), err
+    for needle in expected:
+        assert needle in err[0], needle
+    assert not out.exists()
+
+
+def test_the_checks_pass_a_log_that_keeps_the_conventions(levels_log):
+    from dtaas.identify.checks import check_logs, check_polarity
+    from dtaas.identify.start import held_levels
+    check_logs([levels_log], Params())
+    for i in range(2):          # the levels the polarity check reads: four moving ones each
+        assert len(held_levels(levels_log, i)) == 4
+    rear = dataclasses.replace(levels_log, u=levels_log.u * np.array([1.0, -1.0]))
+    with pytest.raises(InputError, match="the rear rod moves against its command"):
+        check_polarity(rear, Params())
+    # a log without open-loop levels (closed loop only) is not judged
+    check_logs([log_from_result(simulate(load_scenario("step"), "pid"))], Params())
+
+
+def test_a_log_at_another_sample_time_is_taken_with_that_sample_time(levels_log):
+    from dtaas.logs import check_sample_time
+    slow = _decimated(levels_log)
+    check_sample_time(slow, 0.002)                     # a rig at 500 Hz, said so in --params
+    with pytest.raises(InputError, match=r"the step is 1000, the model's sample time "
+                                         r"0.001 s in us; t is in s, not us"):
+        check_sample_time(dataclasses.replace(levels_log, t=levels_log.t * 1e6), 1e-3)

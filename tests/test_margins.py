@@ -31,7 +31,8 @@ def test_margins_command_writes_what_the_tuning_checks(tmp_path, capsys):
     assert failing and all(r["operating_point"].startswith("front") for r in failing)
     for r in rows:
         line = next(ln for ln in printed.splitlines() if ln.startswith(r["operating_point"]))
-        assert line.rstrip().endswith("NO") is (not r["meets"]), line
+        assert line.rstrip().endswith("yes") is r["meets"], line
+        assert (f"NO: GM {r['gain_margin_db']:.1f} < 6 dB" in line) is (not r["meets"]), line
     for name in ("bode-pid.png", "nyquist-pid.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

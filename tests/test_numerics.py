@@ -27,8 +27,13 @@ from dtaas.simulate import prepare, run_prepared
 
 # --- 5. the integrators against Radau ---------------------------------------------------------
 
-RADAU_CASES = [("step", "asmc"), ("step-large", "asmc"), ("sine", "asmc"), ("target", "asmc"),
-               ("step", "pid")]
+# every built-in scenario over its first 1.6 s (the steps and moves start at 1 s); in the
+# disturbance scenarios the disturbances are moved to 1.1-1.5 s (radau_scenario)
+RADAU_CASES = [(name, "asmc") for name in dtaas.builtin_names()] + [("step", "pid")]
+RADAU_DURATION = 1.6    # s
+# tolerances: 1.6-2.9 x the largest error measured over RADAU_CASES on 2026-12-24 (dopri5
+# 6.2e-9 m, 20.8 Pa; RK4 5.7e-9 m, 38 Pa), the 1e-8 m the README states for dopri5
+RADAU_TOLERANCE = {"dopri5": (1.0e-8, 60.0), "rk4": (1.0e-8, 100.0)}   # m, Pa
 INTEGRATORS = ("dopri5", "rk4")
 QUIET = {"noise": False, "quantisation": False}
 # the stiff corner of the Monte Carlo ranges of docs/model.md sec. 13, all at once
@@ -44,11 +49,23 @@ def _stiff_params() -> Params:
                      **{g: v for g, v in STIFF.items() if g != "valve"})
 
 
+def radau_scenario(name: str):
+    """The built-in scenario ``name``; its disturbances, if any, moved to start at 1.1 s (and
+    the pulses to last 0.3 s) so that a short run crosses each of their edges."""
+    sc = dtaas.load_scenario(name)
+    moved = tuple({**d, "start": 1.1 + 0.05 * j,
+                   **({"stop": 1.4 + 0.05 * j} if "stop" in d else {})}
+                  for j, d in enumerate(sc.disturbances))
+    return dataclasses.replace(sc, disturbances=moved)
+
+
 @functools.lru_cache(maxsize=None)
-def _radau(scenario: str, controller: str, duration: float, stiff: bool = False) -> dict:
+def _radau(scenario: str, controller: str, duration: float, stiff: bool = False,
+           moved: bool = True) -> dict:
+    """Radau's run of the built-in ``scenario`` (``moved``: :func:`radau_scenario`)."""
     params = _stiff_params() if stiff else Params().replace(sensors=QUIET)
-    return solve_ivp_loop(dtaas.load_scenario(scenario), controller, params=params,
-                          duration=duration)
+    sc = radau_scenario(scenario) if moved else dtaas.load_scenario(scenario)
+    return solve_ivp_loop(sc, controller, params=params, duration=duration)
 
 
 def _max_errors(res, ref) -> tuple[float, float]:
@@ -64,19 +81,18 @@ def _max_errors(res, ref) -> tuple[float, float]:
 @pytest.mark.parametrize("integrator", INTEGRATORS)
 @pytest.mark.parametrize("scenario,controller", RADAU_CASES)
 def test_integrators_match_radau(clean_params, scenario, controller, integrator):
-    """Closed loop, first 1.5 s (the steps happen at 1 s), noise and quantisation off: both
-    integrators at their defaults (dopri5 rtol 1e-7; RK4 5 substeps) stay within 1e-7 m of
-    ``solve_ivp`` Radau at rtol 1e-9 (docs/performance.md), and within 1e-5
-    ps of its pressures (a fortieth of the pressure sensor's 6 kPa resolution). Same
-    controller, sensors and held commands in both."""
+    """Closed loop, first 1.6 s of every built-in scenario (disturbances moved into it), noise
+    and quantisation off: both integrators at their defaults (dopri5 rtol 1e-7; RK4 5
+    substeps) stay within 1e-8 m and 60 / 100 Pa of ``solve_ivp`` Radau at rtol 1e-9
+    (README, docs/performance.md). Same controller, sensors and held commands in both."""
     params = clean_params.replace(simulation={"integrator": integrator})
-    ref = _radau(scenario, controller, 1.5)
-    res = dtaas.simulate(dtaas.load_scenario(scenario), controller, params=params)
-    assert len(ref["t"]) == 1500
+    ref = _radau(scenario, controller, RADAU_DURATION)
+    res = dtaas.simulate(radau_scenario(scenario), controller, params=params)
+    assert len(ref["t"]) == round(RADAU_DURATION / params.simulation.sample_time)
     dx, dp = _max_errors(res, ref)
-    assert dx <= 1e-7
-    assert dp <= 1e-5 * params.supply.supply_pressure
-    assert np.abs(res.x[:1500] - res.x[0]).max() > 1e-3      # the rods did move in the window
+    tol_x, tol_p = RADAU_TOLERANCE[integrator]
+    assert dx <= tol_x and dp <= tol_p, (dx, dp)
+    assert np.abs(res.x[:len(ref["t"])] - res.x[0]).max() > 1e-3   # the rods did move
 
 
 @pytest.mark.slow
@@ -89,7 +105,7 @@ def test_integrators_match_radau_through_disturbances(clean_params, scenario, du
     14-15.5 s), 10-16 s of closed loop."""
     params = clean_params.replace(simulation={"integrator": integrator})
     res = dtaas.simulate(dtaas.load_scenario(scenario), "asmc", params=params)
-    dx, dp = _max_errors(res, _radau(scenario, "asmc", duration))
+    dx, dp = _max_errors(res, _radau(scenario, "asmc", duration, moved=False))
     assert dx <= 1e-7
     assert dp <= 1e-5 * clean_params.supply.supply_pressure
 

@@ -94,10 +94,10 @@ def test_the_table_shows_a_null_overshoot_as_a_dash_with_its_reason(runs):
     _, _, doc = runs["sine"]
     table = comparison_table(doc)
     rows = [line.split() for line in table.splitlines() if line.startswith("overshoot [%]")]
-    assert len(rows) == 2
+    assert len(rows) == 2                                     # a table per cylinder
     for row in rows:
         assert "not settled" not in " ".join(row)
-        assert row[3:] == ["-", NOTE_MARKS["no_step"]] * 5     # 3 values, 2 comparisons
+        assert row[2:] == ["-", NOTE_MARKS["no_step"]] * 5     # 3 values, 2 comparisons
     assert f"{NOTE_MARKS['no_step']} no overshoot (null)" in table
 
 
@@ -124,7 +124,7 @@ def test_a_settling_inside_the_band_from_the_start_is_never_a_percentage():
     table = comparison_table(doc)
     for row in _settling_rows(table):
         cells = [c.strip() for c in row if c.strip()]
-        assert cells[2:] == ["2.000", "not settled", f"0.000 {NOTE_MARKS['from_start']}",
+        assert cells[1:] == ["2.000", "not settled", f"0 {NOTE_MARKS['from_start']}",
                              f"- {NOTE_MARKS['from_start']}", f"- {NOTE_MARKS['from_start']}"]
     assert "100.0" not in table
     assert f"{NOTE_MARKS['from_start']} inside the band from the window's first sample" in table
@@ -134,11 +134,14 @@ def test_a_baseline_of_zero_or_not_settled_gives_no_percentage_and_the_sign_is_s
     doc = _doc({"pid": _metrics(4.0, chattering_v=0.0), "smc": _metrics(None),
                 "asmc": _metrics(1.0, chattering_v=0.5, mean_abs_error_mm=0.25)})
     table = comparison_table(doc)
-    head = table.splitlines()[0]
-    assert "ASMC vs PID [% lower]" in head and "ASMC vs SMC [% lower]" in head
-    assert "positive when the ASMC's value is lower" in table
+    assert table.splitlines()[0] == "front cylinder"
+    head = table.splitlines()[1]
+    assert "vs PID [%]" in head and "vs SMC [%]" in head
+    assert "vs X [%]: how much lower the ASMC's value is than X's" in table
+    assert "positive when the ASMC's value is lower" in " ".join(table.split())
+    front = table.split("\n\nrear cylinder\n")[0]
     rows = {tuple(c.strip() for c in line.split("  ") if c.strip())[0]: line
-            for line in table.splitlines() if "front" in line}
+            for line in front.splitlines()[3:]}
     settling = [c.strip() for c in rows["settling time [s]"].split("  ") if c.strip()]
     assert settling[-2:] == ["75.0", f"- {NOTE_MARKS['not_settled']}"]   # (4 - 1) / 4
     mean = [c.strip() for c in rows["mean abs error [mm]"].split("  ") if c.strip()]
@@ -154,8 +157,7 @@ def test_a_near_zero_baseline_gives_the_ratio_not_a_percentage():
                 "smc": _metrics(4.0, overshoot_percent=0.005),
                 "asmc": _metrics(1.0, overshoot_percent=1.1)})
     table = comparison_table(doc)
-    row = next(line for line in table.splitlines() if line.startswith("overshoot") and
-               "front" in line)
+    row = next(line for line in table.splitlines() if line.startswith("overshoot"))  # front
     cells = [c.strip() for c in row.split("  ") if c.strip()]
     assert cells[-2:] == ["-450.0", f"x220 {NOTE_MARKS['ratio']}"]
     assert f"{NOTE_MARKS['ratio']} the ASMC's value is more than ten times" in table
@@ -303,8 +305,8 @@ def test_error_axes_show_what_the_window_ranks(runs):
         window = sc.paper_window()
         fig = tracking_figure(results, "gains 'paper'")
         t = results["pid"].t
-        for i in range(2):
-            ax = fig.axes[2 * i + 1]
+        for i, cyl in enumerate(CYLINDERS):
+            (ax,) = [a for a in fig.axes if a.get_ylabel() == f"{cyl} tracking error [mm]"]
             lo, hi = ax.get_ylim()
             error = lambda mask: np.concatenate([r.error[mask, i]            # noqa: E731
                                                  for r in results.values()]) * 1e3

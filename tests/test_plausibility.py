@@ -1,5 +1,6 @@
-"""Plausibility: values a thousand times off their default's size warn with the key and the
-likely unit, and the run goes on; a plant whose cylinders cannot hold the load is an error."""
+"""Plausibility: values 300 times or more off their default's size (README) warn with the key
+and the likely unit, and the run goes on; a plant whose cylinders cannot hold the load is an
+error."""
 
 from __future__ import annotations
 
@@ -12,8 +13,7 @@ import pytest
 
 from dtaas.cli import main
 from dtaas.errors import InputError
-from dtaas.params import (PLAUSIBLE_FACTOR, Params, PlausibilityWarning, group_classes,
-                          load_params)
+from dtaas.params import Params, PlausibilityWarning, group_classes, load_params
 from dtaas.scenario import _parse, builtin_names, load_scenario
 
 
@@ -85,7 +85,7 @@ def test_a_tiny_ratio_times_a_mistaken_units_size_does_not_underflow(tmp_path):
 
 
 def test_the_nominal_defaults_and_values_within_the_factor_give_no_warning(tmp_path):
-    """Every key written at its default; then a paper-like, stiffer plant (values up to 100
+    """Every key written at its default; then a paper-like, stiffer plant (values up to 297
     times off their default)."""
     lines = []
     for table, cls in group_classes().items():
@@ -97,9 +97,38 @@ def test_the_nominal_defaults_and_values_within_the_factor_give_no_warning(tmp_p
     path = _file(tmp_path, "\n".join(lines) + "\n")
     assert load_params(path) == Params() and _warnings(load_params, path) == []
     near = _file(tmp_path, "[fluid]\nbulk_modulus = 1.7e9\n[cylinder]\n"
-                           f"internal_leakage = {2e-13 * PLAUSIBLE_FACTOR * 0.99!r}\n"
+                           "internal_leakage = 5.94e-11\n"     # 297 x 2e-13
                            "[end_stop]\nstiffness = 1e10\n", "near.toml")
     assert _warnings(load_params, near) == []
+
+
+# keys with their defaults (docs/parameters.md) whose values on both sides of the edge are
+# valid plants
+EDGE_KEYS = [("friction", "viscous", 5000.0), ("fluid", "bulk_modulus", 1.0e9),
+             ("cylinder", "internal_leakage", 2.0e-13)]
+
+
+@pytest.mark.parametrize("table, key, default", EDGE_KEYS)
+@pytest.mark.parametrize("factor, shown", [(299.0, None), (301.0, "301 times"),
+                                           (1 / 299, None), (1 / 301, "1/301 of")])
+def test_the_warning_starts_at_300_times_off_the_default_on_both_sides(tmp_path, table, key,
+                                                                        default, factor,
+                                                                        shown):
+    """README: a value 300 times or more off its default warns; 299 times (or 1/299) is
+    silent, 301 times (or 1/301) warns, naming the key and the ratio."""
+    path = _file(tmp_path, f"[{table}]\n{key} = {default * factor!r}\n")
+    messages = _warnings(load_params, path)
+    if shown is None:
+        assert messages == []
+    else:
+        assert len(messages) == 1 and f"{table}.{key} = " in messages[0], messages
+        assert f"is {shown} its default" in messages[0], messages
+
+
+def test_a_value_exactly_300_times_its_default_warns(tmp_path):
+    """"300 times or more": the edge itself warns (1.5e6 / 5000 is 300 exactly)."""
+    messages = _warnings(load_params, _file(tmp_path, "[friction]\nviscous = 1.5e6\n"))
+    assert len(messages) == 1 and "friction.viscous = 1.5e+06 N s/m is 300 times" in messages[0]
 
 
 def test_library_replace_does_not_warn():

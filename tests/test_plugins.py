@@ -268,10 +268,35 @@ def test_compare_takes_an_installed_plugin_by_name(installed, tmp_path):
     assert (out / "log-pressure-pid.csv").is_file()
 
 
+def _fault_rows(table: str) -> dict[str, list[list[str]]]:
+    """The rows of a `dtaas faults` table by controller, without the controller column."""
+    rows: dict[str, list[list[str]]] = {}
+    for line in table.splitlines():
+        cells = [c.strip() for c in line.split("  ") if c.strip()]
+        if len(cells) > 2 and cells[0].startswith("fault-"):
+            rows.setdefault(cells[1], []).append([cells[0]] + cells[2:])
+    return rows
+
+
 def test_faults_and_report_take_plugins(tmp_path, capsys):
-    assert main(["faults", "--controllers", PYTHON]) in (0, 1)
-    table = capsys.readouterr().out
-    assert table.count("python-pid") == 8
+    """The Python PID is the built-in PID bit for bit, so in `faults` it has the built-in's
+    outcome on each of the 8 fault scenarios, exit code 1 as for the paper PID (out of spec
+    on six faults, docs/reliability.md sec. 4), and in `report` its metrics are the
+    built-in's on every scenario, exit code 0 (no fault raised)."""
+    assert main(["faults", "--controllers", f"pid,{PYTHON}"]) == 1
+    rows = _fault_rows(capsys.readouterr().out)
+    assert set(rows) == {"pid", "python-pid"}
+    assert len(rows["python-pid"]) == 8 and rows["python-pid"] == rows["pid"]
+    out = tmp_path / "report"
+    assert main(["report", "--controllers", f"pid,smc,asmc,{PYTHON}", "--out", str(out)]) == 0
+    text = (out / "report.md").read_text()
+    for name in ("step", "step-large", "sine", "step-disturbance", "target",
+                 "target-disturbance"):
+        assert f"## {name} " in text
+        ctrl = json.loads((out / name / "metrics.json").read_text())["controllers"]
+        assert list(ctrl) == ["pid", "smc", "asmc", "python-pid"]
+        assert ctrl["python-pid"] == ctrl["pid"], name
+    assert "| PID | SMC | ASMC | PYTHON-PID |" in text
 
 
 def test_margins_refuses_a_python_plugin_in_one_line(tmp_path, capsys):
@@ -321,16 +346,19 @@ def test_a_plugin_is_judged_by_the_tunings_runs_and_margins(ref, extra):
         assert ours.violations == pytest.approx(builtin.violations, rel=1e-6)
 
 
-def test_a_plugin_is_tuned_within_its_declared_bounds_and_written_to_the_gain_file(tmp_path):
+def test_a_plugin_is_tuned_within_its_declared_bounds_and_written_to_the_gain_file(
+        tmp_path, monkeypatch):
+    from dtaas import tuning as T
     from dtaas.tuning import tune_all, write_tuned_set
+    monkeypatch.setattr(T.setup, "POPULATION", 6)        # one small generation: the path
     spec = plugins.resolve(COMPILED)
-    values = tune_all(24, 1, None, 1, ("pressure-pid",))
+    values = tune_all(6, 1, None, 1, ("pressure-pid",))
     x = values["pressure-pid"]
     assert set(x) == {g.name for g in spec.gains}
     assert all(g.low <= x[g.name] <= g.high for g in spec.gains)
     assert x["derivative_filter"] == 0.01                      # declared tune=False
-    path = write_tuned_set(tmp_path / "t.toml", values, budget=24, seed=1, command="test",
-                           tuned=("pressure-pid",))
+    path = write_tuned_set(tmp_path / "t.toml", values, budget=6, seed=1, command="test",
+                           tuned=("pressure-pid",), allow_violations=True)   # 6: too few
     text = path.read_text(encoding="utf-8")
     assert "k_dpf = " in text and "# V/MPa (tuned)" in text
     assert "derivative_filter = 0.01    # s (fixed)" in text

@@ -151,27 +151,37 @@ def test_a_base_plant_whose_draws_are_invalid_is_a_one_line_error(tmp_path, caps
     assert len(err) == 1 and "robustness plant" in err[0] and "discharge_coefficient" in err[0]
 
 
+# The rods docs/robustness.md ("What it shows") names as held in a limit cycle by the tuned
+# set on the 100 plants of seed 0: one rod of the 2000 runs, the SMC's front on run 91 of the
+# heavy-soft draw on `target`; none on any other draw and scenario.
+DOCUMENTED_CYCLES = {("heavy-soft", "target"): {("smc", 91)}}
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("scenario", ["target", "step-disturbance"])
 @pytest.mark.parametrize("draw", ["model", "heavy-soft"])
 def test_tuned_controllers_stay_quiet_on_100_drawn_plants(draw, scenario):
-    """The quiet-control targets (docs/robustness.md), seed 0, tuned gains: no controller
-    chatters above 0.1 V per sample, or holds a rod in a limit cycle, on more than 2 of 100
-    plants, on `target` and under the null shift of `step-disturbance`; the ASMC's 90th
-    percentile of the `target` mean error is at most 1 mm on both rods (1-2 min each)."""
+    """The quiet-control claims of docs/robustness.md, seed 0, tuned gains: no controller
+    chatters above 0.1 V per sample on any of the 100 plants, on `target` and under the null
+    shift of `step-disturbance`; the only rod in a limit cycle is the one the page names
+    (DOCUMENTED_CYCLES); the ASMC's 90th percentile of the `target` mean error is at most
+    1 mm on both rods (about 15 s each on two cores)."""
     from dtaas.batch import Job, run_batch
     from dtaas.control.layout import KINDS
     plants = draw_plants(P, 100, 0, draw)
     jobs = [Job(scenario, c, plants[i], "tuned", i, P) for i in range(100) for c in KINDS]
     results = run_batch(jobs, 2)
+    cycles = set()
     for c in KINDS:
-        runs = [r for job, r in zip(jobs, results) if job.controller == c]
-        assert all(r["error"] is None for r in runs)
-        loud = sum(max(r["metrics"][cyl]["chattering_v"] for cyl in ("front", "rear")) > 0.1
-                   for r in runs)
-        cycling = sum(any(r["limit_cycle"][cyl]["limit_cycle"] for cyl in ("front", "rear"))
-                      for r in runs)
-        assert loud <= 2 and cycling <= 2, (c, loud, cycling)
+        runs = [(job.seed, r) for job, r in zip(jobs, results) if job.controller == c]
+        assert all(r["error"] is None for _, r in runs)
+        chatter = [max(r["metrics"][cyl]["chattering_v"] for cyl in ("front", "rear"))
+                   for _, r in runs]
+        loud = sum(v > 0.1 for v in chatter)
+        cycles |= {(c, i) for i, r in runs
+                   if any(r["limit_cycle"][cyl]["limit_cycle"] for cyl in ("front", "rear"))}
+        assert loud == 0, (c, loud, max(chatter))
+    assert cycles == DOCUMENTED_CYCLES.get((draw, scenario), set())
     if scenario == "target":
         asmc = [r["metrics"] for job, r in zip(jobs, results) if job.controller == "asmc"]
         for cyl in ("front", "rear"):

@@ -16,17 +16,19 @@ def _stderr_lines(capsys) -> list[str]:
 
 def test_tune_writes_a_gain_file_that_says_how_to_regenerate_it(tmp_path, monkeypatch, capsys):
     """A tiny population and budget: a complete gain file whose tuned section differs from
-    the paper's, whose header holds the command, and one progress line per generation."""
+    the paper's, whose header holds the command, and one progress line per generation. So
+    small a budget misses constraints: the file is written only with --allow-violations
+    (exit code 5; tests/test_outputs_keep_word.py)."""
     monkeypatch.setattr(T.setup, "POPULATION", 5)
     out = tmp_path / "g.toml"
     assert main(["tune", "--controllers", "pid", "--budget", "24", "--seed", "3",
-                 "--out", str(out)]) == 0
+                 "--out", str(out), "--allow-violations"]) == 5
     gains, paper = load_gains(out), load_gains("paper")
     assert gains.values["smc"] == paper.values["smc"]            # not tuned: the paper set
     assert any(gains.values["pid"][k] != paper.values["pid"][k] for k in T.file_keys("pid"))
     header = out.read_text().splitlines()
     assert (f"# Regenerate: dtaas tune --controllers pid --budget 24 --seed 3 --out {out} "
-            "--overwrite") in header
+            "--overwrite --allow-violations") in header
     err = _stderr_lines(capsys)
     assert sum(" generation " in line for line in err) == 24 // 5 - 1
 

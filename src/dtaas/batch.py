@@ -20,11 +20,13 @@ nominal plant; :func:`perturbation_table` lists them for a base).
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import dataclasses
 import functools
 import multiprocessing
 import os
+import signal
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any, Callable, Iterable, NamedTuple, Sequence
@@ -253,6 +255,35 @@ def _reuse_freed_memory() -> bool:
                 and mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD))
 
 
+def _start_worker() -> None:
+    """Worker initializer: ignore Ctrl-C, which the terminal sends to every process of the
+    command (the parent reports it in one line and stops the workers, which would print a
+    traceback each), and keep freed memory (:func:`_reuse_freed_memory`)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _reuse_freed_memory()
+
+
+@contextlib.contextmanager
+def _quiet_start():
+    """Start worker processes (and the fork server) inside this block: they inherit Ctrl-C
+    blocked (and :func:`_start_worker` ignores it), so that one pressed while they import
+    prints no traceback either; in this process it is raised when the block ends."""
+    if not hasattr(signal, "pthread_sigmask"):     # no signal masks (Windows)
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    """Stop ``pool``'s workers now, their chunks unfinished (they ignore Ctrl-C)."""
+    for process in list(pool._processes.values()):     # no public way before Python 3.14
+        process.terminate()
+
+
 def _context(start_method: str | None):
     """``forkserver`` (fork-safe with the BLAS threads numpy starts; the server imports dtaas
     and loads the compiled loop once for all pools of this process, so its workers start
@@ -305,7 +336,8 @@ def run_batch(jobs: Iterable[Job | Sequence[Any]], workers: int | None = None, *
     ``chunksize`` or ``start_method`` (a ``multiprocessing`` start method; the default is
     ``forkserver``, and ``fork`` starts faster where it is safe). As with any
     ``multiprocessing`` code, a script calling this needs the ``if __name__ == "__main__":``
-    guard.
+    guard. Ctrl-C raises ``KeyboardInterrupt`` here at once: the workers ignore it (no
+    traceback of theirs) and are stopped, their runs unfinished.
     """
     jobs = [Job(*j) for j in jobs]
     n = len(jobs)
@@ -334,8 +366,9 @@ def run_batch(jobs: Iterable[Job | Sequence[Any]], workers: int | None = None, *
     else:
         _warm()                     # fill the compile cache once, before the workers read it
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=_context(start_method),
-                                   initializer=_reuse_freed_memory)
-        stream = pool.map(_run_chunk, chunks, [arrays] * len(chunks), [refs] * len(chunks))
+                                   initializer=_start_worker)
+        with _quiet_start():         # map starts the workers
+            stream = pool.map(_run_chunk, chunks, [arrays] * len(chunks), [refs] * len(chunks))
     try:
         for part in stream:
             for i, res in part:
@@ -344,6 +377,10 @@ def run_batch(jobs: Iterable[Job | Sequence[Any]], workers: int | None = None, *
             done += len(part)
             if progress:
                 progress(done, n)
+    except KeyboardInterrupt:
+        if pool is not None:
+            _stop_workers(pool)
+        raise
     finally:
         if pool is not None:
             pool.shutdown(cancel_futures=True)

@@ -3,12 +3,16 @@
 Bad input (files, parameters, folders) ends with a one-line message and exit code 2; a
 ``run``, ``compare`` or ``report`` in which a controller raised faults writes its results and
 ends with exit code 3; an ``identify`` whose fit did not converge writes its files and ends
-with exit code 4 (docs/outputs.md).
+with exit code 4; a ``tune`` whose tuned gains miss a constraint ends with exit code 5
+(nothing written, or with ``--allow-violations`` the gain file marked so; docs/outputs.md);
+an ``export`` whose exported code does not compute what the reference law computes ends with
+exit code 6 (nothing written); Ctrl-C ends any command with one line and exit code 130.
 """
 
 from __future__ import annotations
 
 import functools
+import math
 import sys
 import time
 import warnings
@@ -24,7 +28,8 @@ from .batch import DRAWS
 from .errors import InputError, SimulationError
 from .experiment import (CONTROLLERS, FAULT_MEANING, Inputs, OutputFolder,
                          check_trajectory_format, comparison_table, describe_inputs,
-                         fault_lines, integrator_text, metrics_document, run_controllers,
+                         fault_lines, integrator_text, log_names, make_folders,
+                         metrics_document, open_loop_table, remove_empty, run_controllers,
                          write_scenario_files)
 from .params import Params, PlausibilityWarning, load_params
 from .scenario import builtin_names, load_scenario
@@ -48,7 +53,8 @@ _scheduler = click.option("--scheduler", envvar="DTAAS_SCHEDULER", default=None,
                                "results are the same.")
 _controllers = click.option("--controllers", "controller_names", default=",".join(CONTROLLERS),
                             show_default=True,
-                            help=f"Comma-separated controllers, of {', '.join(KINDS)}.")
+                            help=f"Comma-separated controllers: {', '.join(KINDS)} (names "
+                                 f"in any case) or plugins (dtaas controllers).")
 _design = click.option("--design-params", "design_file",
                        type=click.Path(dir_okay=False, path_type=Path), default=None,
                        help="TOML file of what the controllers believe, e.g. identified "
@@ -90,6 +96,7 @@ def scenarios() -> None:
 
 
 FAULTS_RAISED = 3   # exit code: the results are written, but a controller raised faults
+INTERRUPTED = 130   # exit code: Ctrl-C (128 + SIGINT, as a shell reports it)
 
 
 def _faults_exit_code(lines: list[str]) -> int:
@@ -125,13 +132,23 @@ def _compare(scenario: str, controllers, out, params_file, gains: str,
                                                plant=fmu.files if fmu else None))
     with folder as stage:
         written = write_scenario_files(stage, sc, results, doc, fmt, logs=True)
-    window = sc.paper_window()
     figure = f" ({sc.paper_figure})" if sc.paper_figure else ""
-    click.echo(f"\n{sc.name}{figure}, {describe_inputs(doc['provenance'])}, metrics over window "
-               f"'{window.name}' from {min(window.start):g} s to {window.stop:g} s\n")
-    click.echo(comparison_table(doc))
+    inputs = describe_inputs(doc["provenance"])
+    if sc.open_loop:                 # an experiment (dtaas experiment-plan): nothing tracked
+        click.echo(f"\n{sc.name}{figure}, {inputs}: {len(sc.open_loop)} open-loop segments, "
+                   f"the rods held closed loop by {', '.join(controllers)} around them\n")
+        click.echo(open_loop_table(results))
+    else:
+        window = sc.paper_window()
+        click.echo(f"\n{sc.name}{figure}, {inputs}, metrics over window '{window.name}' from "
+                   f"{min(window.start):g} s to {window.stop:g} s\n")
+        click.echo(comparison_table(doc))
     code = _faults_exit_code(fault_lines(doc))
     click.echo(f"\nwrote {', '.join(written)} to {out}")
+    if sc.open_loop:
+        logs = [str(out / name) for name in log_names(results, fmt).values()]
+        click.echo(f"rig log{'s' if len(logs) > 1 else ''} for dtaas identify "
+                   f"(docs/identification.md): {', '.join(logs)}")
     return code
 
 
@@ -171,8 +188,8 @@ def compare(scenario: str, out: Path | None, controller_names: str, fmt: str, de
 @cli.command()
 @click.argument("scenario")
 @click.option("--controller", default=None,
-              help="A built-in controller or a plugin (dtaas controllers) [default: the one "
-                   "the scenario file names, else asmc]")
+              help="A built-in controller (in any case) or a plugin (dtaas controllers) "
+                   "[default: the one the scenario file names, else asmc]")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Output folder [default: results/SCENARIO-CONTROLLER].")
 @_format
@@ -188,12 +205,54 @@ def run(scenario: str, controller: str, out: Path | None, fmt: str, design_file,
         overwrite, fmt, design_file, plant_file, plant_map)
 
 
+def _gain_line(name: str, value: str, unit: str, doc: str, bounds: str) -> str:
+    """One declared gain in ``dtaas controllers``: value and unit, meaning, tuning bounds."""
+    shown = value if unit in ("", "-") else f"{value} {unit}"
+    return f"{'':16s}   {name} = {shown}: {doc or '-'}; {bounds}"
+
+
+def _tuned(low: float, high: float, log: bool) -> str:
+    """A tuning's search interval, as listed."""
+    return f"in [{low:g}, {high:g}]{' (log)' if log else ''}"
+
+
+def _plugin_gain_lines(spec) -> list[str]:
+    """A plugin's declared gains: default, unit, doc and its declared bounds."""
+    return [_gain_line(g.name, f"{g.default:g}", g.unit, g.doc,
+                       f"tuned {_tuned(g.low, g.high, g.log)}" if g.tune
+                       else f"fixed, allowed [{g.low:g}, {g.high:g}]") for g in spec.gains]
+
+
+def _builtin_gain_lines(name: str) -> list[str]:
+    """A built-in law's gains (dtaas.control.gains.SCHEMA): the paper set's value, unit and
+    meaning, and the bounds ``dtaas tune`` searches (a tied pair: their sum's), else the
+    values a gain file may give."""
+    from .control.gains import SCHEMA
+    from .tuning.setup import FIXED, SEARCH_SPACE, TIED
+    searched = {}
+    for key, low, high, log in SEARCH_SPACE[name]:
+        for k in TIED.get(key, (key,)):
+            searched[k] = (f"tuned as {' + '.join(TIED[key])} {_tuned(low, high, log)}, "
+                           f"{' = '.join(TIED[key])}" if key in TIED
+                           else f"tuned {_tuned(low, high, log)}")
+    paper, lines = load_gains("paper").values[name], []
+    for key, g in SCHEMA[name].items():
+        held = f" at {FIXED[name][key]:g} by the tuning" if key in FIXED.get(name, {}) else ""
+        interval = (f"{'[' if g.lo_closed else '('}{g.lo:g}, {g.hi:g}"
+                    f"{']' if math.isfinite(g.hi) else ')'}")
+        bounds = searched.get(key) or (f"fixed{held}, allowed true or false" if g.boolean
+                                       else f"fixed{held}, allowed {interval}")
+        value = str(paper[key]).lower() if g.boolean else f"{paper[key]:g}"
+        lines.append(_gain_line(key, value, g.unit, g.doc, bounds))
+    return lines
+
+
 @cli.command()
 @click.argument("refs", nargs=-1)
 def controllers(refs: tuple[str, ...]) -> int:
     """List the controllers: the built-ins, the plugins installed (entry points of
     dtaas.controllers) and any REFS given (module:attribute or file.py:attribute), with their
-    declared gains."""
+    declared gains (a built-in's: the paper set's values and the tuning's bounds)."""
     from .control.plugins import available
     resolve_all(list(refs))
     rows = available()
@@ -203,10 +262,9 @@ def controllers(refs: tuple[str, ...]) -> int:
             continue
         joint = "joint policy of both cylinders (update(observation)): " if spec.joint else ""
         click.echo(f"{name:16s} {spec.form:9s}{joint}{spec.summary}  [{spec.origin}]")
-        for g in spec.gains:
-            tuned = f"tuned in [{g.low:g}, {g.high:g}]{' (log)' if g.log else ''}" if g.tune \
-                else f"fixed, allowed [{g.low:g}, {g.high:g}]"
-            click.echo(f"{'':16s}   {g.name} = {g.default:g} {g.unit}: {g.doc or '-'}; {tuned}")
+        for line in (_builtin_gain_lines(name) if spec.form == "built-in"
+                     else _plugin_gain_lines(spec)):
+            click.echo(line)
     return 1 if any(spec is None for _, spec, _ in rows) else 0
 
 
@@ -236,10 +294,18 @@ def faults(controller_names: str, params_file, gains: str) -> int:
 
 class _RunCounter:
     """``progress(done, total)`` of a batch: a tqdm bar on a terminal, a line at every tenth
-    of the runs otherwise."""
+    of the runs otherwise. Used as a context: a batch that ends early (Ctrl-C) leaves its bar
+    as drawn, not drawn again under the message that follows."""
 
     def __init__(self, unit: str) -> None:
         self.unit, self.bar, self.shown = unit, None, -1
+
+    def __enter__(self) -> _RunCounter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.bar is not None:
+            self.bar.disable = True         # tqdm's close (at exit) no longer draws it
 
     def __call__(self, done: int, total: int) -> None:
         if sys.stderr.isatty():
@@ -294,10 +360,11 @@ def robustness(scenario: str, runs: int, seed: int, draw: str, workers, out: Pat
     out = out or Path("results") / f"robustness-{Path(scenario).stem}"
     folder = OutputFolder(out, overwrite)
     click.echo(f"{runs} plants x {len(names)} controllers on {sc.name}", err=True)
-    study = robustness_study(sc, names, runs=runs, seed=seed, gains=gain_set, base=base,
-                             design=load_params(design_file) if design_file else None,
-                             draw=draw, workers=workers, scheduler=scheduler,
-                             progress=_RunCounter("runs"))
+    with _RunCounter("runs") as counter:
+        study = robustness_study(sc, names, runs=runs, seed=seed, gains=gain_set, base=base,
+                                 design=load_params(design_file) if design_file else None,
+                                 draw=draw, workers=workers, scheduler=scheduler,
+                                 progress=counter)
     fmt = lambda v: "-" if v is None else f"{v:.4g}"  # noqa: E731
     rows = [[c, cyl, str(m["limit_cycles"])] + [fmt(m[k]) for k in (
              "median", "p90", "max", "median_all", "p90_all", "max_all")]
@@ -353,12 +420,13 @@ def report(out: Path, controller_names: str, fmt: str, design_file, params_file,
     check_trajectory_format(fmt)
     names = tuple(_controller_list(controller_names))
     params = load_params(params_file)
-    path, faults = write_report(out, params=params, gains=load_gains(gains),
-                                design=load_params(design_file) if design_file else None,
-                                controllers=names,
-                                inputs=Inputs(params_file=params_file, gains=gains,
-                                              design_file=design_file),
-                                overwrite=overwrite, progress=_RunCounter("scenarios"), fmt=fmt)
+    with _RunCounter("scenarios") as counter:
+        path, faults = write_report(out, params=params, gains=load_gains(gains),
+                                    design=load_params(design_file) if design_file else None,
+                                    controllers=names,
+                                    inputs=Inputs(params_file=params_file, gains=gains,
+                                                  design_file=design_file),
+                                    overwrite=overwrite, progress=counter, fmt=fmt)
     click.echo(f"wrote {path}")
     return _faults_exit_code(faults)
 
@@ -369,18 +437,28 @@ def _command_line(*words: str) -> str:
     return " ".join(w for w in words if w)
 
 
-def _check_out_file(out: Path, overwrite: bool, *beside: Path) -> None:
+def _check_out_file(out: Path, overwrite: bool, *beside: Path) -> list[Path]:
     """An ``--out`` file (and the files written ``beside`` it) may be written: none exists
-    unless ``overwrite``, and its folder exists and is writable."""
+    unless ``overwrite``, none is a folder, and its folder is writable (created if missing,
+    as ``run`` creates its ``--out`` folder). Returns the folders made, to remove if nothing
+    gets written (:func:`dtaas.experiment.remove_empty`)."""
     import os
     for target in (out, *beside):
+        what = "" if target == out else f" {target}"
+        if target.is_dir():
+            raise InputError(f"--out {out}:{what} is a folder; give a file name")
         if target.exists() and not overwrite:
-            what = "" if target == out else f" {target}"
             raise InputError(f"--out {out}:{what} exists; choose another file or pass "
                              f"--overwrite")
-    if not out.parent.is_dir() or not os.access(out.parent, os.W_OK):
-        raise InputError(f"--out {out}: the folder {out.parent} does not exist or is not "
-                         f"writable")
+    try:
+        made = make_folders(out.parent)
+    except OSError as err:
+        raise InputError(f"--out {out}: cannot create the folder {out.parent} "
+                         f"({err.strerror})") from None
+    if not os.access(out.parent, os.W_OK):
+        remove_empty(made)
+        raise InputError(f"--out {out}: the folder {out.parent} is not writable")
+    return made
 
 
 def _controller_list(text: str, built_in_only: str | None = None,
@@ -411,7 +489,8 @@ def _controller_list(text: str, built_in_only: str | None = None,
 
 class _TuningProgress:
     """A progress bar per controller on a terminal (tqdm), one line per generation
-    otherwise; remembers how far the tuning got."""
+    otherwise; remembers how far the tuning got (``where``: "before the first generation",
+    then "at pid generation 3/59")."""
 
     def __init__(self) -> None:
         self.where = "before the first generation"
@@ -419,7 +498,7 @@ class _TuningProgress:
         self.tty = sys.stderr.isatty()
 
     def generation(self, controller: str, gen: int, total: int, cost: float) -> None:
-        self.where = f"{controller} generation {gen}/{total}"
+        self.where = f"at {controller} generation {gen}/{total}"
         if not self.tty:
             return
         from tqdm import tqdm
@@ -442,11 +521,16 @@ class _TuningProgress:
             self.bar = None
 
 
+CONSTRAINTS_NOT_MET = 5   # exit code: a tuned controller's gains miss a constraint; nothing
+                          # written (with --allow-violations: the gain file, marked so)
+
+
 @cli.command()
 @click.option("--controllers", default=",".join(KINDS), show_default=True,
               help="Comma-separated controllers to tune (the others keep the paper gains).")
 @click.option("--budget", type=click.IntRange(24, 10 ** 7), default=1440, show_default=True,
-              help="Cost evaluations per controller (multiples of the population, 24).")
+              help="Cost evaluations per controller, spent in whole generations of the "
+                   "population (24): rounded down to a multiple of it.")
 @click.option("--seed", type=click.IntRange(0, 2 ** 32 - 1), default=1, show_default=True)
 @click.option("--workers", type=click.IntRange(1, 256), default=None,
               help="Worker processes [default: every core]; the result does not depend on it.")
@@ -456,22 +540,31 @@ class _TuningProgress:
 @_scheduler
 @_plant_and_gains[0]
 @click.option("--overwrite", is_flag=True, help="Replace the --out file if it exists.")
+@click.option("--allow-violations", is_flag=True,
+              help="Write the gain file even if a tuned controller misses a constraint, "
+                   "marked so (dtaas export then refuses it without --accept-violations).")
 def tune(controllers: str, budget: int, seed: int, workers, design_file, out: Path, scheduler,
-         params_file, overwrite: bool) -> int:
+         params_file, overwrite: bool, allow_violations: bool) -> int:
     """Tune the controllers by one method, budget and constraints (docs/tuning.md) and write
     a gain file; the controllers not tuned keep the paper gains. Ctrl-C stops it and writes
-    nothing."""
+    nothing. Exit code 5 if a tuned controller misses a constraint: nothing written (with
+    --allow-violations: the file, marked so)."""
     import os
 
-    from .tuning import tune_all, write_tuned_set
+    from .tuning import (ConstraintsNotMet, constraints_not_met, evaluations, setup,
+                         tune_all, violation_text, write_tuned_set)
     names = _controller_list(controllers)
-    _check_out_file(out, overwrite)
+    made = _check_out_file(out, overwrite)
     plant = load_params(params_file)
     design = load_params(design_file) if design_file else None
     command = _command_line("dtaas tune", f"--controllers {','.join(names)}" if names != list(
         KINDS) else "", f"--budget {budget} --seed {seed}",
         f"--params {params_file}" if params_file else "",
-        f"--design-params {design_file}" if design_file else "", f"--out {out} --overwrite")
+        f"--design-params {design_file}" if design_file else "", f"--out {out} --overwrite",
+        "--allow-violations" if allow_violations else "")
+    if evaluations(budget) != budget:
+        _progress(f"dtaas: --budget {budget} is spent in whole generations of "
+                  f"{setup.POPULATION}: {evaluations(budget)} cost evaluations per controller")
     progress = _TuningProgress()
     t0 = time.monotonic()
     try:
@@ -479,15 +572,31 @@ def tune(controllers: str, budget: int, seed: int, workers, design_file, out: Pa
                           tuple(names), params=plant, design=design,
                           on_generation=progress.generation, scheduler=scheduler)
         write_tuned_set(out, values, budget=budget, seed=seed, command=command, params=plant,
-                        design=design, overwrite=overwrite, tuned=tuple(names))
+                        design=design, overwrite=overwrite, tuned=tuple(names),
+                        allow_violations=allow_violations)
     except KeyboardInterrupt:
         progress.close()
-        click.echo(f"dtaas: tuning interrupted at {progress.where}, after "
+        remove_empty(made)
+        click.echo(f"dtaas: tuning interrupted {progress.where}, after "
                    f"{time.monotonic() - t0:.0f} s; nothing written to {out}", err=True)
-        return 130
+        return INTERRUPTED
+    except ConstraintsNotMet as err:
+        progress.close()
+        remove_empty(made)
+        _progress(f"dtaas: error: the tuned gains miss constraints: "
+                  f"{violation_text(err.violated, 4)}; nothing written to {out}; allowed: gains "
+                  f"that meet every constraint (try a larger --budget), or --allow-violations "
+                  f"to write them marked so; exit code {CONSTRAINTS_NOT_MET}")
+        return CONSTRAINTS_NOT_MET
     progress.close()
     click.echo(f"wrote {out} ({time.monotonic() - t0:.0f} s)")
-    return 0
+    marked = constraints_not_met(out)
+    if not marked:
+        return 0
+    _progress(f"dtaas: warning: the tuned gains in {out} miss constraints: "
+              f"{violation_text(marked, 4)}; marked so in its header and method (dtaas export "
+              f"refuses them without --accept-violations); exit code {CONSTRAINTS_NOT_MET}")
+    return CONSTRAINTS_NOT_MET
 
 
 @cli.command()
@@ -504,8 +613,8 @@ def margins(controllers: str, design_file, out: Path, params_file, gains: str,
     figures."""
     import json
 
-    from .experiment import study_provenance, text_table, user_file
-    from .margins import bode_figure, margin_rows, nyquist_figure
+    from .experiment import study_provenance, user_file
+    from .margins import bode_figure, drawn_loops, margin_rows, margins_table, nyquist_figure
     from .plotting import save
     from .tuning import GM_MIN_DB, PM_MIN_DEG
     names = _controller_list(controllers, "margins")
@@ -523,7 +632,6 @@ def margins(controllers: str, design_file, out: Path, params_file, gains: str,
            else None,
            "constraints": {"phase_margin_deg": PM_MIN_DEG, "gain_margin_db": GM_MIN_DB},
            "controllers": {}}
-    fmt = lambda v: f"{v:.1f}"  # noqa: E731
     with folder as stage:
         for c in names:
             _progress(f"linearising the {c.upper()} loops ...")
@@ -531,17 +639,10 @@ def margins(controllers: str, design_file, out: Path, params_file, gains: str,
             rows = margin_rows(c, values, plant, design)
             doc["controllers"][c] = rows
             click.echo(f"\n{c.upper()}, {described}\n")
-            click.echo(text_table(
-                ["operating point", "PM [deg]", "GM [dB]", "at composite gain",
-                 "crossover [rad/s]", "GM read at [rad/s]", "stable", "meets"],
-                [[r["operating_point"], fmt(r["phase_margin_deg"]), fmt(r["gain_margin_db"]),
-                  f"{r['gain_margin_at_composite_gain']:.2f}", fmt(r["crossover_rad_s"]),
-                  fmt(r["phase_crossover_rad_s"]), "yes" if r["stable"] else "NO",
-                  "yes" if r["meets"] else "NO"] for r in rows]))
-            title = f" ({described})"
-            save(bode_figure(c, values, plant, design, title), stage / f"bode-{c}.png")
-            save(nyquist_figure(c, values, plant, design, title),
-                 stage / f"nyquist-{c}.png")
+            click.echo(margins_table(rows))
+            loops, title = drawn_loops(c, values, plant, design), f" ({described})"
+            save(bode_figure(c, loops, title), stage / f"bode-{c}.png")
+            save(nyquist_figure(c, loops, title), stage / f"nyquist-{c}.png")
         (stage / "margins.json").write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
     click.echo(f"\n(PM >= {PM_MIN_DEG:g} deg at the first crossover, GM >= {GM_MIN_DB:g} dB at "
                f"every phase crossover, worst over the reaching terms' slopes and the dead-zone "
@@ -558,26 +659,74 @@ def margins(controllers: str, design_file, out: Path, params_file, gains: str,
                    "source.")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True,
               help="Folder to write into.")
+@click.option("--accept-violations", is_flag=True,
+              help="Export gains that dtaas tune --allow-violations marked as missing the "
+                   "tuning's constraints (with a warning) instead of refusing them.")
+@click.option("--cpu", type=click.Choice(("1511", "1513", "1515", "1516")), default=None,
+              help="S7-1500 CPU the worst-case update is priced on (docs/deployment.md sec. "
+                   "3) [default: 1511 for plc; c and fmu are priced only when it is given].")
+@click.option("--cycle-share", type=click.FloatRange(0.0, 100.0, min_open=True), default=50.0,
+              show_default=True,
+              help="Percent of the task's cycle (the sample time) that the two cylinders' "
+                   "worst-case updates together may take; more is refused.")
+@click.option("--over-budget", is_flag=True,
+              help="Write an export over the --cycle-share anyway (with a warning).")
+@click.option("--no-verify", is_flag=True,
+              help="Write without running the exported code against the reference law "
+                   "(the files then say they are not verified).")
 @_design
 @common_options
-def export(target: str, controller: str, dialect: str, out: Path, design_file, params_file,
-           gains: str, overwrite: bool) -> None:
-    """Export a controller for the rig: PLC code (.st / .scl and a calling example), C99
-    (.h/.c) or an FMI 2.0 co-simulation FMU; the design model is --design-params (e.g.
-    identified rig values), else --params; --gains the gains (docs/deployment.md)."""
-    from .export import write_export
+def export(target: str, controller: str, dialect: str, out: Path, accept_violations: bool,
+           cpu: str | None, cycle_share: float, over_budget: bool, no_verify: bool,
+           design_file, params_file, gains: str, overwrite: bool) -> int:
+    """Export a controller for the rig: PLC code (.st / .scl, a calling example and a test
+    bench), C99 (.h/.c) or an FMI 2.0 co-simulation FMU; the design model is --design-params
+    (e.g. identified rig values), else --params; --gains the gains (docs/deployment.md).
+    Before writing, the exported code runs against the reference law on a recorded sequence
+    with these gains and design model (exit code 6 if it differs, nothing written), and the
+    worst case is priced on an S7-1500 (refused over --cycle-share without --over-budget).
+    Gains marked as missing the tuning's constraints are refused without
+    --accept-violations."""
+    from .export import VerificationError, check_gain_file, write_checked
     design_file = design_file or params_file
     design = load_params(design_file)
     gain_set = load_gains(gains)
+    check_gain_file(gains, controller, accept_violations)
+    existed = out.exists()
     folder = OutputFolder(out, overwrite)
     if target == "fmu":
         _progress("building the FMU (CMake and the C compiler) ...")
-    with folder as stage:
-        written = write_export(target, controller, gain_set, design, stage, dialect,
-                               design=str(design_file or "nominal"))
-    names = ", ".join(p.name for p in written)
+    try:
+        with folder as stage:
+            done = write_checked(target, controller, gain_set, design, stage, dialect,
+                                 design=str(design_file or "nominal"), verify=not no_verify,
+                                 cpu=cpu, cycle_share=cycle_share / 100.0,
+                                 over_budget=over_budget, progress=_progress)
+    except (VerificationError, InputError, SimulationError) as err:
+        if not existed and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()                                 # refused or failed: no empty folder
+        if not isinstance(err, VerificationError):
+            raise
+        click.echo(f"dtaas: error: {err}; exit code {EXPORT_NOT_VERIFIED}", err=True)
+        return EXPORT_NOT_VERIFIED
+    if done.price is not None:
+        click.echo(f"priced: {done.price.text()}")
+    click.echo(f"verified: {done.verified}" if done.verified else
+               "not verified (--no-verify): the files say so")
+    if done.bench is not None:
+        b = done.bench
+        click.echo(f"test bench: {controller}-testbench{'.st' if dialect == 'iec' else '.scl'} "
+                   f"run by st_runner: {b['samples_run']} samples, largest command difference "
+                   f"{b['max_command_difference']:g} V, {b['fault_mismatches']} fault and "
+                   f"{b['node_mismatches']} node mismatches")
+    names = ", ".join(p.name for p in done.files)
     click.echo(f"wrote {names} to {out} ({controller.upper()}, gains '{gain_set.name}', "
                f"design model {design_file or 'nominal'})")
+    return 0
+
+
+EXPORT_NOT_VERIFIED = 6   # exit code: an exported form differs from the reference law (a
+#                           defect of dtaas, not of the input); nothing written
 
 
 @cli.command(name="experiment-plan")
@@ -608,7 +757,8 @@ def experiment_plan(out: Path, check_plants: int, params_file, overwrite: bool) 
             files.append(stage / f"{e.name}.toml")
         plants = [prior] + draw_plants(prior, check_plants, 0)
         _progress(f"running {len(files)} plan files on {len(plants)} plants ...")
-        rows = stroke_check(files, plants, _RunCounter("runs"))
+        with _RunCounter("runs") as counter:
+            rows = stroke_check(files, plants, counter)
     click.echo(text_table(["file", "duration [s]", "lowest rod [m]", "highest rod [m]",
                            "plants with a segment ended early"],
                           [[r["file"], f"{e.duration:g}", f"{r['lowest']:.3f}",
@@ -620,48 +770,50 @@ def experiment_plan(out: Path, check_plants: int, params_file, overwrite: bool) 
                f"'validation' is a log to hold back from the fit")
 
 
-def _read_logs(paths) -> list:
-    from .identify.shooting import LOCAL_SAMPLES
+def _read_logs(paths, params: Params) -> list:
+    """The logs at ``paths``, read and checked for identify and replay on the model
+    ``params`` (:func:`dtaas.identify.checks.check_logs`)."""
+    from .identify.checks import check_logs
     from .logs import read_log
     logs = [read_log(p) for p in paths]
-    for log in logs:
-        if len(log.t) < 10 * LOCAL_SAMPLES:
-            raise InputError(f"{log.source}: {len(log.t)} samples are too few to identify "
-                             f"or replay from; need at least {10 * LOCAL_SAMPLES}")
+    check_logs(logs, params)
     return logs
 
 
-FIT_NOT_CONVERGED = 4   # exit code: fit.toml and fit-report.md written, but the fit did not
-                        # converge (residuals far above the sensor noise): not to be used
+FIT_NOT_CONVERGED = 4   # exit code: the --out file and its report written, but the fit did
+                        # not converge (residuals far above the sensor noise): not to be used
 
 
 @cli.command()
 @click.argument("logs", nargs=-1, required=True,
                 type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True,
-              help="Parameter file to write (fit-report.md and figures go beside it).")
+              help="Parameter file to write (its folder is created if missing); FILE.toml's "
+                   "report FILE-report.md and figures FILE-<log>.png go beside it.")
 @click.option("--params", "params_file", type=click.Path(dir_okay=False, path_type=Path),
               default=None, help="Prior plant: the start of the fit and the values not fitted.")
-@click.option("--overwrite", is_flag=True, help="Replace the --out file and report if they exist.")
+@click.option("--overwrite", is_flag=True,
+              help="Replace the --out file, its report and figures if they exist.")
 def identify(logs, out: Path, params_file, overwrite: bool) -> int:
     """Fit the plant parameters to rig logs (docs/identification.md) and write them as a
-    --params file with their standard errors, plus fit-report.md with figures. Exit code 4:
-    written, but the fit did not converge (its residuals stay far above the sensor noise)."""
+    --params file with their standard errors, plus a report with figures (fit.toml:
+    fit-report.md). Exit code 4: written, but the fit did not converge (its residuals stay
+    far above the sensor noise)."""
     from .identify.fit import identify as fit_logs
-    from .identify.report import params_text, write_fit_report
-    _check_out_file(out, overwrite, out.parent / "fit-report.md")
+    from .identify.report import params_text, report_files, write_fit_report
     prior = load_params(params_file)
-    rigs = _read_logs(logs)
-    command = _command_line("dtaas identify", *map(str, logs),
-                            f"--params {params_file}" if params_file else "", f"--out {out}")
-    fit = fit_logs(rigs, prior, progress=_progress)
-    out.write_text(params_text(fit, prior, command), encoding="utf-8")
+    rigs = _read_logs(logs, prior)
     names = [p.name for p in logs]            # logs/<run>/log.csv: name them by their folder
     if len(set(names)) < len(names):
         names = [f"{p.parent.name}/{p.name}" for p in logs]
     if len(set(names)) < len(names):
         names = [p.as_posix() for p in logs]
-    written = write_fit_report(out.parent, fit, prior, rigs, names, out.name, command)
+    _check_out_file(out, overwrite, *report_files(out, names))
+    command = _command_line("dtaas identify", *map(str, logs),
+                            f"--params {params_file}" if params_file else "", f"--out {out}")
+    fit = fit_logs(rigs, prior, progress=_progress)
+    out.write_text(params_text(fit, prior, command), encoding="utf-8")
+    written = write_fit_report(out, fit, prior, rigs, names, command)
     load_params(out)
     for e in fit.estimates:
         shown = f"{e.value:.6g} +/- {e.std_error:.2g} {e.unit}" if e.fitted else \
@@ -695,7 +847,7 @@ def replay(log: Path, out: Path, interval: float, params_file, overwrite: bool) 
     from .identify.replay import comparison_figure, nrmse_rows, replay as run_replay
     from .plotting import save
     params = load_params(params_file)
-    rig = _read_logs([log])[0]
+    rig = _read_logs([log], params)[0]
     folder = OutputFolder(out, overwrite)
     rp = run_replay(rig, params, interval)
     how = (f"the model ({params_file or 'nominal'}) driven by the logged commands, "
@@ -737,7 +889,8 @@ def _warnings_as_lines(entry):
 @_warnings_as_lines
 def main(argv: list[str] | None = None) -> int:
     """Entry point: bad input -> one line on stderr and exit code 2; a run that cannot go on
-    (a plant that cannot be integrated) -> one line and exit code 1."""
+    (a plant that cannot be integrated) -> one line and exit code 1; Ctrl-C -> one line and
+    exit code 130."""
     try:
         code = cli.main(args=argv, prog_name="dtaas", standalone_mode=False)
     except InputError as err:
@@ -746,9 +899,9 @@ def main(argv: list[str] | None = None) -> int:
     except SimulationError as err:
         click.echo(f"dtaas: error: {err}", err=True)
         return 1
-    except click.exceptions.Abort:
-        click.echo("dtaas: aborted", err=True)
-        return 1
+    except click.exceptions.Abort:           # Ctrl-C: click has ended the terminal's line
+        click.echo("dtaas: interrupted", err=True)
+        return INTERRUPTED
     except click.ClickException as err:      # a bad option or argument: one line too
         command = f" {err.ctx.command_path.removeprefix('dtaas').strip()}" if getattr(
             err, "ctx", None) else ""

@@ -1,10 +1,11 @@
 """One scenario, several controllers: run, tabulate, and write the result files safely.
 
 Files are written into a hidden staging folder inside the output folder and moved into
-place only when all of them are complete, so a run that fails half-way leaves nothing that
-looks like a finished result; an output folder holding earlier results is refused unless
-``overwrite`` is given. Every file records what produced it (:func:`provenance`); the files,
-their columns and keys are described in docs/outputs.md.
+place only when all of them are complete, so a run that fails half-way (or is interrupted)
+leaves nothing that looks like a finished result, and no new empty folder; an output folder
+holding earlier results is refused unless ``overwrite`` is given. Every file records what
+produced it (:func:`provenance`); the files, their columns and keys are described in
+docs/outputs.md.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import json
 import os
 import shutil
 import tempfile
+import textwrap
 import tomllib
 from dataclasses import dataclass
 from importlib import resources
@@ -33,7 +35,8 @@ from .logs import log_from_result, parquet, write_log, write_parquet
 from .metrics import PRIMARY_KEYS, faults_raised, result_metrics
 from .params import Params, group_classes
 from .plant.layout import CYLINDERS
-from .plotting import disturbance_figure, platform_figure, save, tracking_figure
+from .plotting import (command_figure, disturbance_figure, platform_figure, save,
+                       tracking_figure)
 from .scenario import Scenario, builtin_names
 from .simulate import Result, simulate
 
@@ -201,9 +204,10 @@ NOTES = {
 }
 NOTE_MARKS = {key: f"({chr(ord('a') + i)})" for i, key in enumerate(NOTES)}
 RATIO_SHOWN = 10.0   # beyond this ratio to the baseline a cell shows the ratio, not a %
-GAIN_LEGEND = ("ASMC vs X [% lower] = (X - ASMC) / X x 100: positive when the ASMC's value is "
-               "lower, the better way for every metric here (errors, times, overshoot, effort, "
-               "chattering)")
+GAIN_LEGEND = ("vs X [%]: how much lower the ASMC's value is than X's, (X - ASMC) / X x 100: "
+               "positive when the ASMC's value is lower, the better way for every metric here "
+               "(errors, times, overshoot, effort, chattering)")
+NOTE_WIDTH = 100   # the console table's notes are wrapped to this many columns
 FAULT_MEANING = ("in these samples the controller detected a fault and commanded 0 V, its "
                  "safe state (closed centre); the metrics include them")
 
@@ -226,8 +230,8 @@ def comparable(m: dict, key: str) -> tuple[float | None, str | None]:
 def value_cell(m: dict, key: str, spec: str = ".3f") -> tuple[str, str | None]:
     """Table text of one metric and the note key it refers to (None: none)."""
     value, why = comparable(m, key)
-    if why == "from_start":
-        return f"{0.0:{spec}} {NOTE_MARKS[why]}", why
+    if why == "from_start":             # exactly 0 s: no digits that look measured
+        return f"0 {NOTE_MARKS[why]}", why
     if why == "not_settled":
         return "not settled", None
     if why:
@@ -255,27 +259,64 @@ def note_lines(used) -> list[str]:
 
 
 def comparison_table(doc: dict, markdown: bool = False) -> str:
-    """The paper-style table: each metric and cylinder, the controllers, and how much lower
-    the ASMC's value is than each other's [%]; under it the sign convention and a note for
-    every cell without a number."""
+    """The paper-style table, one per cylinder: each metric, the controllers, and how much
+    lower the ASMC's value is than each other's [%]; under them the sign convention and a
+    note for every cell without a number (the console's wrapped to :data:`NOTE_WIDTH`)."""
     ctrls = list(doc["controllers"])
     others = [c for c in ctrls if c != "asmc"] if "asmc" in ctrls else []
-    head = (["metric", "cylinder"] + [c.upper() for c in ctrls]
-            + [f"ASMC vs {c.upper()} [% lower]" for c in others])
-    rows, used = [], set()
-    for key, label in TABLE_ROWS:
-        for cyl in CYLINDERS:
-            m = {c: doc["controllers"][c][cyl] for c in ctrls}
+    head = ["metric"] + [c.upper() for c in ctrls] + [f"vs {c.upper()} [%]" for c in others]
+    blocks, used = [], set()
+    for cyl in CYLINDERS:
+        m = {c: doc["controllers"][c][cyl] for c in ctrls}
+        rows = []
+        for key, label in TABLE_ROWS:
             cells = ([value_cell(m[c], key) for c in ctrls]
                      + [gain_cell(m["asmc"], m[c], key) for c in others])
-            rows.append([label, cyl] + [text for text, _ in cells])
+            rows.append([label] + [text for text, _ in cells])
             used |= {why for _, why in cells if why}
+        blocks.append((f"{cyl} cylinder", rows))
     notes = ([GAIN_LEGEND] if others else []) + note_lines(used)
     if markdown:
-        lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-        lines += ["| " + " | ".join(r) + " |" for r in rows]
-        return "\n".join(lines + [""] + [f"- {n}" for n in notes])
-    return "\n".join([text_table(head, rows), ""] + notes)
+        lines = []
+        for title, rows in blocks:
+            lines += [f"**{title}**", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+            lines += ["| " + " | ".join(r) + " |" for r in rows] + [""]
+        return "\n".join(lines + [f"- {n}" for n in notes])
+    tables = [f"{title}\n{text_table(head, rows)}" for title, rows in blocks]
+    return "\n\n".join(tables + ["\n".join(textwrap.fill(n, NOTE_WIDTH, subsequent_indent="    ")
+                                           for n in notes)])
+
+
+def open_loop_table(results: dict[str, Result]) -> str:
+    """What a run of a scenario with open-loop segments did instead of tracking (its
+    tracking metrics say nothing): per segment its span and, per cylinder, the rod's range
+    over it and whether its safe stroke ended it early; under it the rods' ranges over the
+    run. One table per controller holding the rods, titled when there are several."""
+    from .identify.plan import segment_outcomes
+    head = ["segment", "from [s]", "to [s]", "safe stroke [m]"] + [
+        f"{cyl} {what}" for cyl in CYLINDERS for what in ("rod [m]", "played")]
+    blocks = []
+    for c, r in results.items():
+        rows, early = [], 0
+        for j, seg in enumerate(segment_outcomes(r), 1):
+            lo, hi = seg["safe_stroke"]
+            cells = [str(j), f"{seg['start']:g}", f"{seg['stop']:g}", f"{lo:g} .. {hi:g}"]
+            early += any(m["ended_s"] is not None for m in seg["cylinders"].values())
+            for cyl in CYLINDERS:
+                m = seg["cylinders"].get(cyl)
+                cells += (["-", "held (no commands)"] if m is None else
+                          [f"{m['lowest']:.3f} .. {m['highest']:.3f}",
+                           "to its end" if m["ended_s"] is None
+                           else f"ended at {m['ended_s']:.3f} s"])
+            rows.append(cells)
+        ranges = ", ".join(f"{cyl} {r.x[:, i].min():.3f} .. {r.x[:, i].max():.3f} m"
+                           for i, cyl in enumerate(CYLINDERS))
+        title = [f"{c.upper()} holding the rods"] if len(results) > 1 else []
+        blocks.append("\n".join(title + [
+            text_table(head, rows),
+            f"{early or 'no'} segment{'' if early == 1 else 's'} ended early (safe stroke left)",
+            f"rods over the run: {ranges} (stroke 0 .. {r.params.cylinder.stroke:g} m)"]))
+    return "\n\n".join(blocks)
 
 
 def fault_lines(doc: dict) -> list[str]:
@@ -322,12 +363,37 @@ def trajectories_table(results: dict[str, Result]) -> tuple[list[str], np.ndarra
     return cols, np.column_stack(data)
 
 
+def make_folders(path: Path) -> list[Path]:
+    """Make the folder ``path`` and its missing parents (an ``OSError`` as ``mkdir``'s);
+    returns those made, innermost first, for :func:`remove_empty`."""
+    made = [p for p in (path, *path.parents) if not p.exists()]
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        remove_empty(made)
+        raise
+    return made
+
+
+def remove_empty(made: list[Path]) -> None:
+    """Remove the folders of ``made`` (:func:`make_folders`) that are empty, innermost first;
+    a folder that holds anything, and so its parents, stays."""
+    for folder in (f for f in made if f.is_dir()):
+        try:
+            folder.rmdir()
+        except OSError:
+            return
+
+
 class OutputFolder:
     """Stage files, then move them into ``path`` together (see the module docstring).
 
-    The folder is checked (and created) before any work is done, so a bad ``--out`` fails at
-    once. With ``overwrite`` the earlier results are replaced as a whole: files of the
-    earlier run that the new one does not write are removed, so nothing stale remains.
+    The folder is checked before any work is done, so a bad ``--out`` fails at once (made to
+    check it, and removed again if new); it is made again to stage the results. A folder (or
+    parent) made here that ends up empty is removed, so an interrupted or failed command
+    leaves no new empty folder; one that existed before or holds anything never is. With
+    ``overwrite`` the earlier results are replaced as a whole: files of the earlier run that
+    the new one does not write are removed, so nothing stale remains.
     """
 
     def __init__(self, path: str | Path, overwrite: bool = False) -> None:
@@ -340,21 +406,29 @@ class OutputFolder:
             raise InputError(f"--out {self.path}: holds earlier results ({', '.join(earlier[:4])}"
                              f"{', ...' if len(earlier) > 4 else ''}); choose another folder "
                              f"or pass --overwrite")
+        self._create()
         try:
-            self.path.mkdir(parents=True, exist_ok=True)
-        except OSError as err:
-            raise InputError(f"--out {self.path}: cannot create the folder "
-                             f"({err.strerror})") from None
-        if not os.access(self.path, os.W_OK):
-            raise InputError(f"--out {self.path}: the folder is not writable")
+            if not os.access(self.path, os.W_OK):
+                raise InputError(f"--out {self.path}: the folder is not writable")
+        finally:
+            remove_empty(self._made)
 
     def _earlier(self) -> list[str]:
         return sorted(p.name for p in self.path.iterdir() if not p.name.startswith("."))
 
+    def _create(self) -> None:
+        try:
+            self._made = make_folders(self.path)
+        except OSError as err:
+            raise InputError(f"--out {self.path}: cannot create the folder "
+                             f"({err.strerror})") from None
+
     def __enter__(self) -> Path:
+        self._create()
         try:
             self._stage = Path(tempfile.mkdtemp(prefix=".partial-", dir=self.path))
         except OSError as err:
+            remove_empty(self._made)
             raise InputError(f"--out {self.path}: cannot write there ({err.strerror})") from None
         return self._stage
 
@@ -372,6 +446,7 @@ class OutputFolder:
                              f"({err.strerror})") from None
         finally:
             shutil.rmtree(self._stage, ignore_errors=True)
+            remove_empty(self._made)
 
 
 TRAJECTORY_FORMATS = ("csv", "parquet")
@@ -417,7 +492,8 @@ def write_scenario_files(folder: Path, scenario: Scenario, results: dict[str, Re
     trajectories = write_trajectories(folder, results, fmt)
     inputs = describe_inputs(doc["provenance"])
     save(tracking_figure(results, inputs), folder / "tracking.png")
-    written = ["metrics.json", trajectories, "tracking.png"]
+    save(command_figure(results, inputs), folder / "command.png")
+    written = ["metrics.json", trajectories, "tracking.png", "command.png"]
     if scenario.frame == "platform":
         save(platform_figure(results, inputs), folder / "platform.png")
         written.append("platform.png")

@@ -4,8 +4,9 @@ A log holds ``t`` [s] and, per cylinder ``front`` and ``rear``, the valve comman
 [V] held over ``[t_k, t_k+1)``, the measured rod position ``<cyl>_x`` [m] and chamber
 pressures ``<cyl>_p1`` (cap side), ``<cyl>_p2`` (rod side) [Pa] at ``t_k``, and optionally
 the position reference ``<cyl>_ref`` [m]. :func:`read_log` validates a file and names the
-column and row of what is wrong; :func:`log_from_result` turns a simulated run into the log a
-rig would have written. Format, conventions and rules: docs/logs.md.
+column and row of what is wrong; :func:`check_sample_time` refuses a log that is not at the
+model's sample time; :func:`log_from_result` turns a simulated run into the log a rig would
+have written. Format, conventions and rules: docs/logs.md.
 """
 
 from __future__ import annotations
@@ -32,7 +33,11 @@ FORMATS = (".csv", ".parquet")
 MIN_ROWS = 10
 # Largest allowed deviation of one time step from the median step, relative to it: a PLC
 # that logs every cycle jitters far less; more means missed cycles or an event-driven logger.
+# The same for the mean step against the model's sample time (check_sample_time).
 JITTER_TOLERANCE = 0.01
+# Time units a t column is found in by mistake, by their factor to s: a PLC's cycle counter
+# times a cycle of 1 ms gives t in ms (a 1 kHz log's step is then 1.0).
+TIME_UNITS = {"ms": 1.0e-3, "us": 1.0e-6}
 # Largest rod position or reference [m]: the rig's stroke is 0.8 m and cylinders of this kind
 # stay below a few metres, so anything beyond is in mm (300 for 0.3 m).
 MAX_POSITION = 5.0
@@ -110,7 +115,7 @@ def parquet(what: str):
 
 def write_parquet(path: Path, columns: dict[str, np.ndarray]) -> None:
     """float64 columns at full precision, byte-stream-split encoded and zstd compressed."""
-    pa, pq = parquet(f"writing {shown_name(path)}")
+    pa, pq = parquet(f"writing {shown_name(path, 4096)}")
     pq.write_table(pa.table({name: np.asarray(v, dtype=np.float64)
                              for name, v in columns.items()}), path,
                    compression="zstd", compression_level=9, use_dictionary=False,
@@ -122,7 +127,7 @@ def write_log(path: str | Path, log: RigLog) -> None:
     or Parquet, by the suffix of ``path``; an existing file is replaced."""
     path = Path(path)
     columns = log.columns()
-    if _suffix(path, shown_name(path)) == ".parquet":
+    if _suffix(path, shown_name(path, 4096)) == ".parquet":
         write_parquet(path, columns)
         return
     cell = lambda v: repr(v) if math.isfinite(v) else ""   # noqa: E731
@@ -139,7 +144,7 @@ def read_log(path: str | Path) -> RigLog:
     increase by a constant step, too few rows, or values in the wrong unit.
     """
     path = Path(path)
-    source = shown_name(path)
+    source = shown_name(path, 4096)
     _check_file(path, source)
     reader = _read_parquet if _suffix(path, source) == ".parquet" else _read_csv
     raw, n = reader(path, source)
@@ -269,6 +274,25 @@ def _check_time(t: np.ndarray, source: str) -> None:
                          f"{dt[k - 1]:.6g} s from the previous row, the median step is "
                          f"{step:.6g} s; steps may differ by at most "
                          f"{100 * JITTER_TOLERANCE:g} % (log every cycle)")
+
+
+def check_sample_time(log: RigLog, sample_time: float) -> None:
+    """Refuse (one line) a log whose mean step is not the model's ``sample_time`` [s] within
+    :data:`JITTER_TOLERANCE`: the model holds each command over one of its samples, so a
+    decimated log (every second cycle, say) would shift its dynamics. A step that is the
+    sample time in ms or us is named as such."""
+    step = log.sample_time
+    near = lambda s: abs(s / sample_time - 1.0) <= JITTER_TOLERANCE   # noqa: E731
+    if near(step):
+        return
+    for unit, factor in TIME_UNITS.items():
+        if near(step * factor):
+            raise InputError(f"{log.source}: column t: the step is {step:g}, the model's "
+                             f"sample time {sample_time:g} s in {unit}; t is in s, not {unit}")
+    raise InputError(f"{log.source}: column t: the step is {step:.6g} s ({1.0 / step:.6g} Hz), "
+                     f"the model's sample time is {sample_time:g} s ({1.0 / sample_time:g} "
+                     f"Hz); log every controller cycle (a decimated log is refused), or set "
+                     f"[simulation] sample_time of the --params plant to the rig's cycle")
 
 
 # per signal: the largest magnitude allowed, its unit, and the mistake a larger value means

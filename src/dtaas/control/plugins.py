@@ -235,8 +235,12 @@ def _spec(obj: Any, origin: str, ref: str) -> ControllerSpec:
 def resolve(ref: str) -> ControllerSpec:
     """The controller named ``ref``: built-in, already resolved, an entry point of
     :data:`ENTRY_POINT_GROUP`, or ``module:attribute`` / ``file.py:attribute``; a
-    :class:`PluginError` (one line) if it cannot be found or is not a valid plugin."""
+    :class:`PluginError` (one line) if it cannot be found or is not a valid plugin. A name
+    (no ``:``) is matched in any case, as every controller's name is lower-case; a reference
+    keeps its case (module and file paths, attributes)."""
     ref = str(ref).strip()
+    if ":" not in ref:
+        ref = ref.lower()
     if ref in BUILTINS:
         return BUILTINS[ref]
     if ref in _REGISTERED:
@@ -250,8 +254,8 @@ def resolve(ref: str) -> ControllerSpec:
         eps = _entry_points()
         if ref not in eps:
             allowed = ", ".join([*KINDS, *sorted(eps), *_REGISTERED])
-            raise PluginError(f"unknown controller {ref!r}; allowed: {allowed}, or a plugin "
-                              f"as module:attribute or file.py:attribute")
+            raise PluginError(f"unknown controller {ref!r}; allowed: {allowed} (in any "
+                              f"case), or a plugin as module:attribute or file.py:attribute")
         ep = eps[ref]
         try:
             obj = ep.load()

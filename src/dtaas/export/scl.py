@@ -21,14 +21,15 @@ _DECLARED = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_]*(?:\s*,\s*[A-Za-z_][A-Za-z0-
                        r"(?!=)")
 
 
-def to_scl(iec: str) -> str:
-    """The ``.scl`` text of a plain-ST file written by :mod:`dtaas.export.st`."""
+def to_scl(iec: str, blocks: tuple[str, ...] = ()) -> str:
+    """The ``.scl`` text of a plain-ST file written by :mod:`dtaas.export.st`; ``blocks``
+    names the blocks and types of other files that it uses (quoted like its own)."""
     lines = iec.splitlines()
     blocks = {m.group(2) for m in (re.match(r"^(FUNCTION_BLOCK|FUNCTION|TYPE)\s+(\w+)", ln)
-                                   for ln in lines) if m}
+                                   for ln in lines) if m} | set(blocks)
     out: list[str] = []
     names: set[str] = set()
-    kind, in_code, depth = None, False, 0
+    kind, in_code, depth, continued = None, False, 0, False
     for line in lines:
         head = re.match(r"^(FUNCTION_BLOCK|FUNCTION|TYPE)\s+(\w+)(.*)$", line)
         if head:
@@ -46,6 +47,10 @@ def to_scl(iec: str) -> str:
             continue
         if kind in ("FUNCTION", "FUNCTION_BLOCK") and not in_code:
             stripped = line.strip()
+            if continued:                   # an initial list over several lines
+                out.append(line)
+                continued = not _code(line).rstrip().endswith(";")
+                continue
             if stripped == "VAR" and kind == "FUNCTION":
                 out.append(line.replace("VAR", "VAR_TEMP"))
                 continue
@@ -53,6 +58,7 @@ def to_scl(iec: str) -> str:
             if declared and not stripped.startswith("VAR"):
                 names |= {n.strip().upper() for n in declared.group(1).split(",")}
                 out.append(_quote_types(line, blocks))
+                continued = not _code(line).rstrip().endswith(";")
                 continue
             if stripped.startswith("VAR") or stripped == "END_VAR" or not stripped:
                 out.append(line)
@@ -65,6 +71,11 @@ def to_scl(iec: str) -> str:
         else:
             out.append(_quote_types(line, blocks))
     return "\n".join(out) + "\n"
+
+
+def _code(line: str) -> str:
+    """``line`` without its comments."""
+    return "".join(p for p in _pieces(line) if not p.startswith("(*"))
 
 
 def _quote_types(line: str, blocks: set[str]) -> str:

@@ -10,12 +10,16 @@ The subset (what the exporter emits; anything else is an :class:`~dtaas.errors.I
 naming the line):
 
 * ``TYPE T : STRUCT ... END_STRUCT END_TYPE`` with scalar fields (optional initial value),
-  nested STRUCTs and one-dimensional ``ARRAY[lo..hi] OF <scalar>`` (zero-filled).
+  nested STRUCTs and one-dimensional ``ARRAY[lo..hi] OF <scalar>`` (zero-filled, or given
+  an initial list ``[1.0, -2.5E-3, 3(0.0)]``: elements left over take the type's default).
 * FUNCTION with VAR_INPUT (by value; a STRUCT or ARRAY input is copied), VAR_IN_OUT (STRUCT
   or ARRAY, by reference), VAR (reset to its initial value at every call) and VAR CONSTANT;
   the result is assigned to the function's name and ``RETURN;`` exits.
-* FUNCTION_BLOCK with VAR_INPUT, VAR_OUTPUT, VAR (all retained between calls) and VAR
-  CONSTANT.
+* FUNCTION_BLOCK and PROGRAM with VAR_INPUT, VAR_OUTPUT, VAR (all retained between calls)
+  and VAR CONSTANT. A VAR may be an instance of a FUNCTION_BLOCK: called as a statement
+  with its inputs by name (``fb(x := 1.0, reset := TRUE);``), its inputs, outputs and (as
+  CODESYS, TwinCAT and TIA Portal allow, for reading) its VARs read as ``fb.y``,
+  ``fb.st.nodes``; only its inputs may be assigned from outside.
 * Types LREAL (float), REAL (float rounded to single precision on every store; arithmetic in
   double), DINT and INT (int, not wrapped at 32 or 16 bits: ``/`` truncates toward zero,
   MOD has the dividend's sign and ``x MOD 0 = 0``), BOOL. Integers are widened to LREAL
@@ -38,10 +42,18 @@ naming the line):
 
 Names are case-insensitive. With ``count_ops=True`` the instance counts executed operations
 (see :attr:`StInstance.ops`) in a separately compiled variant, so the plain one stays fast.
+
+blark's Earley parser needs time growing with about the square of a list's length on an
+ARRAY's initial list (0.7 s for 40 elements): a list of more than :data:`LIFT_BEYOND`
+elements is therefore cut to its first :data:`LIFT_KEEP` before blark parses the text, and
+the rest is read here, each element against the IEC literal syntax (a decimal integer, or a
+real with digits on both sides of the point and an optional exponent: nothing else, such a
+list holds plain numbers only) and the array's element type.
 """
 
 from __future__ import annotations
 
+import functools
 import linecache
 import math
 import operator
@@ -61,6 +73,12 @@ _DEFAULT = {"LREAL": 0.0, "REAL": 0.0, "DINT": 0, "INT": 0, "BOOL": False}
 _DINT = (-2**31, 2**31 - 1)
 _INT = (-2**15, 2**15 - 1)
 _NAME = re.compile(r"\w+")
+LIFT_BEYOND = 16        # initial lists longer than this are read here, not by blark
+LIFT_KEEP = 4           # ... after blark has parsed their first elements
+_LIST = re.compile(r":=(\s*)\[([^\[\]()'\";]*)\]")
+_COMMENT = re.compile(r"\(\*.*?\*\)|//[^\n]*", re.S)
+_INT_LITERAL = re.compile(r"[+-]?\d+")
+_REAL_LITERAL = re.compile(r"[+-]?\d+\.\d+(?:[eE][+-]?\d+)?")
 
 # --- the run-time helpers the generated code calls ---------------------------------------
 
@@ -214,6 +232,20 @@ class _Array:
 class _Struct:
     name: str
     fields: dict[str, _Var] = field(default_factory=dict)
+    fn: str = ""
+
+
+@dataclass(frozen=True, eq=False)
+class _Block:
+    """The type of a FUNCTION_BLOCK instance."""
+    pou: _Pou
+
+
+@dataclass(frozen=True)
+class _Initial:
+    """An ARRAY's initial list, held in the generated module's namespace as ``name``."""
+    name: str
+    values: tuple
 
 
 @dataclass
@@ -221,17 +253,19 @@ class _Var:
     name: str        # as declared
     type: Any        # a scalar type name, an _Array or a _Struct
     kind: str        # input output inout var temp const result field
-    init: Any        # a scalar's initial value (a constant's value)
+    init: Any        # a scalar's initial value (a constant's value), an array's _Initial
 
 
 @dataclass
 class _Pou:
     name: str
-    is_block: bool
-    node: Any                                  # the blark Function or FunctionBlock
+    is_block: bool                             # a FUNCTION_BLOCK or a PROGRAM
+    node: Any                                  # the blark Function, FunctionBlock or Program
     vars: dict[str, _Var] = field(default_factory=dict)
     params: list[str] = field(default_factory=list)   # a FUNCTION's inputs and in-outs
     ret: str | None = None
+    is_program: bool = False
+    fn: str = ""
 
     @property
     def key(self) -> str:
@@ -247,6 +281,8 @@ class _Expr(NamedTuple):
 def _tname(typ) -> str:
     if isinstance(typ, _Array):
         return f"ARRAY[{typ.lo}..{typ.hi}] OF {typ.elem}"
+    if isinstance(typ, _Block):
+        return typ.pou.name
     return typ.name if isinstance(typ, _Struct) else typ
 
 
@@ -262,7 +298,11 @@ def _init_code(typ, value) -> str:
     """A new value of ``typ`` (a scalar's being ``value``)."""
     if isinstance(typ, _Struct):
         return f"S_{typ.name.lower()}()"
+    if isinstance(typ, _Block):
+        return f"FB_{typ.pou.key}()"
     if isinstance(typ, _Array):
+        if isinstance(value, _Initial):
+            return f"list({value.name})"
         return f"[{_lit(_DEFAULT[typ.elem])}] * {typ.hi - typ.lo + 1}"
     return _lit(value)
 
@@ -295,6 +335,8 @@ class _Compiler:
         self.structs: dict[str, _Struct] = {}
         self.pous: dict[str, _Pou] = {}
         self.lines: list[tuple[int, str, str | None]] = []
+        self.initials: dict[str, tuple] = {}      # the arrays' initial lists, by name
+        self.lifted: dict[int, list[str]] = {}    # the file's long lists, by line
 
     def fail(self, message: str, line: int | None):
         raise InputError(f"{self.fn}:{line}: {message}" if line else f"{self.fn}: {message}")
@@ -302,29 +344,58 @@ class _Compiler:
     def emit(self, depth: int, text: str):
         self.lines.append((depth, text, None))
 
-    def compile(self, tree) -> list[tuple[int, str, str | None]]:
-        """The module's lines: (indent, text, None or the only variant, "plain" or "count")."""
-        structs = []
-        for item in tree.items:
-            decl = getattr(item, "declaration", None)
-            if _kind(item) == "DataTypeDeclaration" and \
-                    _kind(decl) == "StructureTypeDeclaration" and decl.extends is None:
-                self.unique(str(decl.name), _line(item))
-                self.structs[str(decl.name).lower()] = _Struct(str(decl.name))
-                structs.append(decl)
-            elif _kind(item) in ("Function", "FunctionBlock"):
-                self.unique(str(item.name), _line(item))
-                pou = _Pou(str(item.name), _kind(item) == "FunctionBlock", item)
-                self.pous[pou.key] = pou
-            else:
-                self.fail(f"unsupported: {_first_line(item)}", _line(item))
+    def compile(self, files) -> list[tuple[int, str, str | None]]:
+        """The module's lines: (indent, text, None or the only variant, "plain" or "count")
+        of the parsed ``files``: (name, blark tree, long lists cut out by line) each."""
+        structs, lifted = [], {}
+        for fn, tree, lists in files:
+            self.fn = fn
+            lifted[fn] = dict(lists)
+            for item in tree.items:
+                decl = getattr(item, "declaration", None)
+                if _kind(item) == "DataTypeDeclaration" and \
+                        _kind(decl) == "StructureTypeDeclaration" and decl.extends is None:
+                    self.unique(str(decl.name), _line(item))
+                    self.structs[str(decl.name).lower()] = _Struct(str(decl.name), fn=fn)
+                    structs.append(decl)
+                elif _kind(item) in ("Function", "FunctionBlock", "Program"):
+                    self.unique(str(item.name), _line(item))
+                    pou = _Pou(str(item.name), _kind(item) != "Function", item,
+                               is_program=_kind(item) == "Program", fn=fn)
+                    self.pous[pou.key] = pou
+                else:
+                    self.fail(f"unsupported: {_first_line(item)}", _line(item))
         for decl in structs:
-            self.struct(self.structs[str(decl.name).lower()], decl)
+            struct = self.structs[str(decl.name).lower()]
+            self.fn, self.lifted = struct.fn, lifted[struct.fn]
+            self.struct(struct, decl)
         for pou in self.pous.values():
+            self.fn, self.lifted = pou.fn, lifted[pou.fn]
             self.declare(pou)
+        for fn, lists in lifted.items():
+            if lists:
+                self.fn = fn
+                self.fail("an initial list not in an ARRAY declaration", min(lists))
+        self.no_recursive_instances()
         for pou in self.pous.values():
+            self.fn = pou.fn
             (self.block if pou.is_block else self.function)(pou)
         return self.lines
+
+    def no_recursive_instances(self):
+        """No FUNCTION_BLOCK holds an instance of itself, directly or through others."""
+        def visit(pou: _Pou, path: tuple[str, ...]):
+            for var in pou.vars.values():
+                if isinstance(var.type, _Block):
+                    inner = var.type.pou
+                    if inner.key in path or inner is pou:
+                        self.fn = pou.fn
+                        self.fail(f"{pou.name} holds an instance of {inner.name}, which holds "
+                                  f"{pou.name}", _line(pou.node))
+                    visit(inner, path + (pou.key,))
+        for pou in self.pous.values():
+            if pou.is_block:
+                visit(pou, ())
 
     def unique(self, name: str, line: int | None):
         if name.lower() in self.structs or name.lower() in self.pous:
@@ -392,6 +463,9 @@ class _Compiler:
             self.fail("a VAR_IN_OUT must be a STRUCT or an ARRAY", line)
         if kind == "const" and typ not in _SCALARS:
             self.fail("a constant must be a scalar", line)
+        if isinstance(typ, _Block) and kind != "var":
+            self.fail(f"an instance of {typ.pou.name} can only be a VAR of a FUNCTION_BLOCK "
+                      "or a PROGRAM", line)
         keys = []
         for declared in item.variables:
             name = str(declared.variable.name)
@@ -406,10 +480,9 @@ class _Compiler:
         if _kind(init) == "ArrayTypeInitialization":
             spec = init.spec
             ranges = spec.subranges
-            if init.indirection or init.value is not None or len(ranges) != 1 or \
+            if init.indirection or len(ranges) != 1 or \
                     _kind(ranges[0]) != "PartialSubrange":
-                self.fail("only ARRAY[lo..hi] OF <scalar> without initial values is supported",
-                          line)
+                self.fail("only ARRAY[lo..hi] OF <scalar> is supported", line)
             elem = self.type_named(getattr(spec.type, "type_name", spec.type), line)
             if elem not in _SCALARS:
                 self.fail("only arrays of LREAL, REAL, DINT, INT or BOOL are supported", line)
@@ -417,17 +490,66 @@ class _Compiler:
                       for x in (ranges[0].start, ranges[0].stop))
             if hi < lo:
                 self.fail(f"empty array bounds {lo}..{hi}", line)
-            return _Array(elem, lo, hi), None
+            array = _Array(elem, lo, hi)
+            if init.value is None:
+                if line in self.lifted:
+                    self.fail("an initial list not in an ARRAY declaration", line)
+                return array, None
+            return array, self.initial_list(init.value, array, scope, line)
         if _kind(init) != "TypeInitialization":
             self.fail(f"unsupported declaration: {init}", line)
         typ = self.type_of(init.spec, line)
         if typ not in _SCALARS:
             if init.value is not None:
-                self.fail("initial values of a STRUCT are not supported", line)
+                what = "STRUCT" if isinstance(typ, _Struct) else "FUNCTION_BLOCK instance"
+                self.fail(f"initial values of a {what} are not supported", line)
             return typ, None
         if init.value is None:
             return typ, _DEFAULT[typ]
         return typ, self.constant(init.value, scope, line, typ)
+
+    def initial_list(self, value, array: _Array, scope, line) -> _Initial:
+        """The initial list of ``array`` (blark's ArrayInitialization, and the elements cut
+        out of a long one on this line), padded with the element type's default."""
+        if _kind(value) != "ArrayInitialization":
+            self.fail("an ARRAY's initial value must be a list [...]", line)
+
+        def flat(node, top: bool) -> list:
+            if node.brackets and not top:
+                self.fail("nested initial lists: only one-dimensional ARRAYs are supported",
+                          line)
+            out = []
+            for e in node.elements:
+                count = 1 if e.count is None else self.constant(e.count, scope, line, "DINT")
+                if count < 1:
+                    self.fail(f"a repetition count must be positive, not {count}", line)
+                inner = e.element
+                values = flat(inner, False) if _kind(inner) == "ArrayInitialization" else \
+                    [self.constant(inner, scope, line, array.elem)]
+                out += values * count
+            return out
+
+        values = flat(value, True)
+        for text in self.lifted.pop(line, ()):
+            if array.elem in _INTS and _INT_LITERAL.fullmatch(text):
+                values.append(int(text))
+            elif array.elem in _REALS and (_REAL_LITERAL.fullmatch(text)
+                                           or _INT_LITERAL.fullmatch(text)):
+                values.append(_CONVERT[array.elem](float(text)))
+            else:
+                self.fail(f"'{text}' in the initial list is not a literal of {array.elem}",
+                          line)
+        size = array.hi - array.lo + 1
+        if len(values) > size:
+            self.fail(f"{len(values)} initial values for {size} elements", line)
+        values += [_DEFAULT[array.elem]] * (size - len(values))
+        if array.elem in _INTS:
+            bounds = _INT if array.elem == "INT" else _DINT
+            if not all(bounds[0] <= v <= bounds[1] for v in values):
+                self.fail(f"an initial value is outside the range of {array.elem}", line)
+        name = f"_init{len(self.initials)}"
+        self.initials[name] = tuple(values)
+        return _Initial(name, self.initials[name])
 
     def type_of(self, spec, line):
         if _kind(spec) == "IndirectSimpleSpecification":
@@ -440,9 +562,12 @@ class _Compiler:
         name = str(token)
         if name.upper() in _SCALARS:
             return name.upper()
+        pou = self.pous.get(name.lower())
+        if pou is not None and pou.is_block and not pou.is_program:
+            return _Block(pou)
         if name.lower() not in self.structs:
             self.fail(f"unsupported type '{name}' (LREAL, REAL, DINT, INT, BOOL and the "
-                      "STRUCTs declared here are)", line)
+                      "STRUCTs and FUNCTION_BLOCKs declared here are)", line)
         return self.structs[name.lower()]
 
     def constant(self, node, scope, line, typ):
@@ -560,9 +685,45 @@ class _Body:
             value = _Expr(code, typ)
 
     def _s_FunctionCallStatement(self, node):
+        instance = self.instance_of(node)
+        if instance is not None:
+            self.instance_call(node, *instance)
+            return
         code = self.call(node).code
         self.count_line()
         self.emit(code)
+
+    def instance_of(self, node) -> tuple[str, _Var] | None:
+        """The key and variable of the FUNCTION_BLOCK instance ``node`` calls, if it does."""
+        if _kind(node.name) != "SimpleVariable" or node.dereferenced:
+            return None
+        var = self.vars.get(str(node.name.name).lower())
+        if var is None or not isinstance(var.type, _Block):
+            return None
+        return str(node.name.name).lower(), var
+
+    def instance_call(self, node, key: str, var: _Var):
+        """``fb(x := a, y := b);``: the inputs set in order, then the block's body run."""
+        pou = var.type.pou
+        self.used.add(key)
+        given = []
+        for p in node.parameters:
+            if _kind(p) != "InputParameterAssignment" or p.name is None or p.value is None:
+                self.fail(f"{var.name}: give the inputs of a FUNCTION_BLOCK by name "
+                          f"(input := value), not '{p}'")
+            name = str(p.name.name)
+            target = pou.vars.get(name.lower())
+            if target is None or target.kind != "input" or target.type not in _SCALARS:
+                self.fail(f"{pou.name} has no scalar VAR_INPUT '{name}'")
+            if name.lower() in (k for k, _ in given):
+                self.fail(f"{var.name}: the input '{name}' is given twice")
+            given.append((name.lower(), self.coerce(self.expr(p.value), target.type,
+                                                    f"input {target.name} of {var.name}")))
+        self.pending["call"] += 1
+        self.count_line()
+        for name, code in given:
+            self.emit(f"v_{key}.v_{name} = {code}")
+        self.emit(f"v_{key}._run()")
 
     def _s_ReturnStatement(self, node):
         self.emit("return" if self.pou.is_block else f"return v_{self.pou.key}")
@@ -621,7 +782,10 @@ class _Body:
     def target(self, node) -> tuple[str, Any]:
         """The Python target of an assignment to ``node``, and its type."""
         if _kind(node) == "MultiElementVariable":
-            code, typ = self.access(node)
+            code, typ, writable = self.access(node)
+            if not writable:
+                self.fail(f"cannot assign {node}: of an instance only the inputs can be "
+                          "assigned from outside")
         elif _kind(node) == "SimpleVariable":
             key, var = self.lookup(node.name)
             if var.kind == "const":
@@ -636,19 +800,27 @@ class _Body:
             self.fail(f"assigning a whole {_tname(typ)} is not supported; assign elements")
         return code, typ
 
-    def access(self, node) -> tuple[str, Any]:
-        """Code and type of a field or element access such as ``st.centres[o + 1]``."""
+    def access(self, node) -> tuple[str, Any, bool]:
+        """Code and type of a field or element access such as ``st.centres[o + 1]`` or
+        ``fb.st.nodes``, and whether it may be assigned (not through an instance's outputs
+        or VARs)."""
         key, var = self.lookup(node.name.name)
         if var.kind == "const" or node.dereferenced:
-            self.fail(f"'{var.name}' is not a STRUCT or an ARRAY")
+            self.fail(f"'{var.name}' is not a STRUCT, an ARRAY or an instance")
         self.used.add(key)
-        code, typ, label = f"v_{key}", var.type, var.name
+        code, typ, label, writable = f"v_{key}", var.type, var.name, True
         for element in node.elements:
             if element.dereferenced:
                 self.fail("pointers are not supported")
             if _kind(element) == "FieldSelector":
                 name = str(element.field.name)
-                found = typ.fields.get(name.lower()) if isinstance(typ, _Struct) else None
+                if isinstance(typ, _Block):
+                    found = typ.pou.vars.get(name.lower())
+                    if found is not None and found.kind not in ("input", "output", "var"):
+                        found = None
+                    writable = writable and found is not None and found.kind == "input"
+                else:
+                    found = typ.fields.get(name.lower()) if isinstance(typ, _Struct) else None
                 if found is None:
                     self.fail(f"{label} has no field '{name}'")
                 code, typ, label = f"{code}.v_{name.lower()}", found.type, f"{label}.{name}"
@@ -657,7 +829,7 @@ class _Body:
                     self.fail(f"{label} is not a one-dimensional ARRAY")
                 code = self.index(code, typ, self.integer(element.subscripts[0]), label)
                 typ, label = typ.elem, f"{label}[]"
-        return code, typ
+        return code, typ, writable
 
     def index(self, code: str, array: _Array, idx: _Expr, label: str) -> str:
         """``code[idx]`` with ST bounds checked (a Python list would take -1 silently)."""
@@ -740,11 +912,17 @@ class _Body:
         key, var = self.lookup(node.name)
         if var.kind == "const":
             return self.literal(var.init, var.type)
+        if isinstance(var.type, _Block):
+            self.fail(f"'{var.name}' is a FUNCTION_BLOCK instance; read its outputs "
+                      f"({var.name}.output)")
         self.used.add(key)
         return _Expr(f"v_{key}", var.type)
 
     def _e_MultiElementVariable(self, node):
-        return _Expr(*self.access(node))
+        code, typ, _ = self.access(node)
+        if isinstance(typ, _Block):
+            self.fail(f"'{node}' is a FUNCTION_BLOCK instance; read its outputs")
+        return _Expr(code, typ)
 
     def _e_UnaryOperation(self, node):
         op, e = str(node.op).upper(), self.expr(node.expr)
@@ -840,6 +1018,10 @@ class _Body:
 
     def user_call(self, name: str, positional: list, named: dict) -> _Expr:
         pou = self.comp.pous.get(name.lower())
+        var = self.vars.get(name.lower())
+        if var is not None and isinstance(var.type, _Block):
+            self.fail(f"the instance '{var.name}' is called as a statement, not in an "
+                      "expression")
         if pou is None or pou.is_block:
             self.fail(f"unknown function '{name}'")
         if len(positional) > len(pou.params):
@@ -869,22 +1051,64 @@ def _render(lines, count: bool) -> str:
                    if variant != skip)
 
 
+def lift_lists(text: str) -> tuple[str, dict[int, list[str]]]:
+    """``text`` with every initial list of more than :data:`LIFT_BEYOND` elements outside
+    comments cut to its first :data:`LIFT_KEEP` (line breaks kept, so lines keep their
+    numbers), and the elements cut, by the line of their ``:=`` (the compiler accepts plain
+    numeric literals only among them: never does such a list reach blark whole)."""
+    comments = [m.span() for m in _COMMENT.finditer(text)]
+    out, lifted, pos = [], {}, 0
+    for m in _LIST.finditer(text):
+        if any(a <= m.start() < b for a, b in comments):
+            continue
+        elements = [e.strip() for e in m.group(2).split(",")]
+        if len(elements) <= LIFT_BEYOND:
+            continue
+        line = text.count("\n", 0, m.start()) + 1
+        lifted[line] = elements[LIFT_KEEP:]
+        out += [text[pos:m.start()], ":=", m.group(1), "[", ", ".join(elements[:LIFT_KEEP]),
+                "]", "\n" * m.group(2).count("\n")]
+        pos = m.end()
+    return "".join(out) + text[pos:], lifted
+
+
 def _parse(text: str, name: str):
-    """blark's tree of ``text``, or an InputError naming where it does not parse."""
+    """blark's tree of ``text`` (its long initial lists cut out: :func:`lift_lists`) and the
+    lists cut out, or an InputError naming where it does not parse."""
     try:
-        from blark.parse import parse_source_code
+        from blark.parse import parse_source_code  # noqa: F401
     except ImportError:
         raise InputError("running Structured Text needs blark: install the 'export' extra: "
                          "pip install 'dtaas[export]'") from None
-    result = parse_source_code(text, fn=name)
+    tree, lifted, error = _parse_cached(_blank_comments(text))
+    if error is not None:
+        raise InputError(f"{name}: Structured Text does not parse at {error}")
+    return tree, lifted
+
+
+def _blank_comments(text: str) -> str:
+    """``text`` with every comment made one space and its line breaks: the same tree, the
+    same line numbers, and two texts that differ only in comments (an export's header)
+    parsed once."""
+    return _COMMENT.sub(lambda m: " " + "\n" * m.group(0).count("\n"), text)
+
+
+@functools.lru_cache(maxsize=8)
+def _parse_cached(text: str):
+    """:func:`_parse` without the import check and the file's name: the same text is parsed
+    once per process (blark takes seconds on an exported block; the compiler only reads the
+    tree). (tree, lists cut out, None) or (None, None, where and why it does not parse)."""
+    from blark.parse import parse_source_code
+    text, lifted = lift_lists(text)
+    result = parse_source_code(text)
     error = result.exception
     if error is not None:
         line, column = getattr(error, "line", -1), getattr(error, "column", -1)
         where = f"line {line}, column {column}" if line and line > 0 else "the end"
         detail = (str(error).strip().splitlines() or [type(error).__name__])[0]
         detail = re.sub(r"(, at line \d+ col \d+|\. Expected one of: *)$", "", detail)
-        raise InputError(f"{name}: Structured Text does not parse at {where}: {detail}")
-    return result.transform()
+        return None, None, f"{where}: {detail}"
+    return result.transform(), lifted, None
 
 
 # --- the public API ----------------------------------------------------------------------
@@ -896,26 +1120,38 @@ class StProgram:
     ``python`` is the generated Python source (without operation counting), for debugging.
     """
 
-    def __init__(self, name: str, pous: dict[str, _Pou], lines):
+    def __init__(self, name: str, pous: dict[str, _Pou], lines,
+                 initials: dict[str, tuple] | None = None):
         self.name = name
         self._pous = pous
+        self._initials = dict(initials or {})
         self.python = _render(lines, count=False)
         filename = f"<{name} as Python>"
         linecache.cache[filename] = (len(self.python), None, self.python.splitlines(True),
                                      filename)
-        self._plain = dict(_HELPERS)
+        self._plain = dict(_HELPERS, **self._initials)
         exec(compile(self.python, filename, "exec"), self._plain)   # noqa: S102 (our code)
         self._counting = compile(_render(lines, count=True), f"<{name} counting>", "exec")
 
     @classmethod
     def parse(cls, text: str, name: str = "<st>") -> StProgram:
         """Parses and compiles ``text``; ``name`` (a file name) prefixes error messages."""
-        compiler = _Compiler(name)
-        lines = compiler.compile(_parse(text, name))
-        return cls(name, compiler.pous, lines)
+        return cls.parse_files([(text, name)])
+
+    @classmethod
+    def parse_files(cls, files) -> StProgram:
+        """Parses the ``(text, name)`` pairs each on its own (a text parsed before in this
+        process is not parsed again) and compiles them together, as one project: a block
+        of one file may declare an instance of another's."""
+        files = list(files)
+        compiler = _Compiler(files[0][1])
+        lines = compiler.compile([(name, *_parse(text, name)) for text, name in files])
+        return cls(" + ".join(name for _, name in files), compiler.pous, lines,
+                   compiler.initials)
 
     def block(self, name: str, count_ops: bool = False) -> StInstance:
-        """A new instance of the FUNCTION_BLOCK ``name``, every variable at its initial value.
+        """A new instance of the FUNCTION_BLOCK (or PROGRAM) ``name``, every variable at its
+        initial value.
 
         With ``count_ops`` it runs a variant of the code that counts executed operations."""
         pou = self._pous.get(name.lower())
@@ -924,7 +1160,7 @@ class StProgram:
             raise InputError(f"{self.name} has no FUNCTION_BLOCK '{name}' (it has: {blocks})")
         if count_ops:
             ops = Counter()
-            namespace = dict(_HELPERS, _ops=ops)
+            namespace = dict(_HELPERS, _ops=ops, **self._initials)
             exec(self._counting, namespace)   # noqa: S102 (our code)
         else:
             ops, namespace = None, self._plain
@@ -974,13 +1210,22 @@ class StInstance:
                              f"{', '.join(self._pou.vars)})")
         holder, attr = (None if var.kind == "const" else self._state), f"v_{first}"
         for name in fields:
-            found = var.type.fields.get(name) if isinstance(var.type, _Struct) else None
+            if isinstance(var.type, _Block):
+                found = var.type.pou.vars.get(name)
+                found = found if found is not None and found.kind in (
+                    "input", "output", "var") else None
+            else:
+                found = var.type.fields.get(name) if isinstance(var.type, _Struct) else None
             if found is None:
-                raise InputError(f"{self._pou.name}: '{dotted}' names no STRUCT field")
+                raise InputError(f"{self._pou.name}: '{dotted}' names no STRUCT field or "
+                                 "variable of an instance")
             holder, attr, var = getattr(holder, attr), f"v_{name}", found
         if isinstance(var.type, _Struct):
             raise InputError(f"{self._pou.name}: '{dotted}' is a STRUCT; name one of its "
                              f"fields ({', '.join(var.type.fields)})")
+        if isinstance(var.type, _Block):
+            raise InputError(f"{self._pou.name}: '{dotted}' is an instance of "
+                             f"{var.type.pou.name}; name one of its variables")
         return holder, attr, var
 
     def __getitem__(self, dotted: str):

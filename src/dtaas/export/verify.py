@@ -23,12 +23,12 @@ import numpy as np
 
 from ..control.controller import Controller, Measurement, Reference
 from ..errors import InputError
-from ..interface import HydraulicPlant, run_with_plant
 from ..params import Params
 from ..scenario import load_scenario
+from ..simulate import simulate
 from .lower import Field, Law
 
-TOLERANCE = 1e-9     # V: the largest command difference accepted per sample
+TOLERANCE = 0.0      # V: the largest command difference accepted per sample (the same bits)
 
 
 @dataclass(frozen=True)
@@ -51,37 +51,24 @@ class Stepper(Protocol):
         fault code, RBF nodes)."""
 
 
-class _Logger:
-    """A Controller that writes down every sample it is given (for :func:`record`)."""
-
-    def __init__(self, controller: Controller) -> None:
-        self.controller, self.rows = controller, []
-
-    def reset(self) -> None:
-        self.controller.reset()
-
-    def update(self, m: Measurement, r: Reference) -> float:
-        u = self.controller.update(m, r)
-        d = self.controller.diagnostics
-        self.rows.append((m.position, m.pressure_cap, m.pressure_rod, r.position, r.velocity,
-                          u, d.fault_code, d.nodes))
-        return u
-
-
 def record(scenario: str, controller: str, gains: str = "paper",
            params: Params | None = None) -> tuple[Recording, Recording]:
     """Run ``scenario`` closed loop on the built-in plant (with its sensor noise and faults)
-    and return the front and rear controllers' recordings."""
+    by :func:`dtaas.simulate.simulate` and return the front and rear controllers'
+    recordings: what each controller measured and was given, and what it commanded (the
+    command of sample k is applied over the next sample with the computation delay, so a
+    run of N samples records N - 1 of them)."""
     params = params or Params()
-    sc = load_scenario(scenario, params)
-    n = len(sc.sampled_references(params.simulation.sample_time, params.platform.spacing)[0])
-    loggers = tuple(_Logger(Controller(controller, gains, params)) for _ in range(2))
-    run_with_plant(HydraulicPlant(params, n_samples=n), loggers, sc, params.platform.spacing)
+    r = simulate(load_scenario(scenario, params), controller, params=params, gains=gains)
+    n = len(r.t) - 1 if params.sensors.computation_delay else len(r.t)
+    command = r.u[1:] if params.sensors.computation_delay else r.u
     out = []
-    for side, log in zip(("front", "rear"), loggers):
-        rows = np.array(log.rows)
-        out.append(Recording(f"{scenario}/{controller}/{gains}/{side}", rows[:, :5], rows[:, 5],
-                             rows[:, 6].astype(int), rows[:, 7].astype(int)))
+    for i, side in enumerate(("front", "rear")):
+        inputs = np.column_stack([r.x_meas[:n, i], r.p1_meas[:n, i], r.p2_meas[:n, i],
+                                  r.x_ref[:n, i], r.v_ref[:n, i]])
+        out.append(Recording(f"{scenario}/{controller}/{gains}/{side}", inputs,
+                             command[:n, i].copy(), r.fault[:n, i].astype(int),
+                             r.nodes[:n, i].astype(int)))
     return out[0], out[1]
 
 
@@ -119,6 +106,8 @@ class Comparison:
     fault_mismatches: int
     node_mismatches: int
     first_bad_sample: int | None
+    got: tuple[float, int, int] | None = None        # (command, fault code, nodes) there
+    expected: tuple[float, int, int] | None = None   # the recording's
 
     @property
     def ok(self) -> bool:
@@ -138,9 +127,13 @@ def compare(rec: Recording, stepper: Stepper, limit: int | None = None) -> Compa
     bad = (diff > TOLERANCE) | (codes != rec.fault_code[:n]) | (nodes != rec.nodes[:n])
     bad |= ~np.isfinite(got)
     first = int(np.argmax(bad)) if bad.any() else None
-    return Comparison(rec.name, n, float(np.nanmax(diff)) if n else 0.0,
+    at = None if first is None else (
+        (float(got[first]), int(codes[first]), int(nodes[first])),
+        (float(rec.command[first]), int(rec.fault_code[first]), int(rec.nodes[first])))
+    return Comparison(rec.name, n, float(np.nanmax(diff)) if n and not np.isnan(diff).all()
+                      else (float("nan") if n else 0.0),
                       int((codes != rec.fault_code[:n]).sum()),
-                      int((nodes != rec.nodes[:n]).sum()), first)
+                      int((nodes != rec.nodes[:n]).sum()), first, *(at or (None, None)))
 
 
 class ReferenceStepper:
@@ -218,10 +211,11 @@ class CStepper:
 class StStepper:
     """The exported ``.st`` text, parsed with blark and run by :mod:`.st_runner`."""
 
-    def __init__(self, text: str, controller: str, count_ops: bool = False) -> None:
+    def __init__(self, text: str, controller: str, count_ops: bool = False,
+                 name: str | None = None) -> None:
         from .st import block_name
         from .st_runner import StProgram
-        self.program = StProgram.parse(text, f"{controller}.st")
+        self.program = StProgram.parse(text, name or f"{controller}.st")
         self.block, self.count_ops = block_name(controller), count_ops
         self.instance = None
 

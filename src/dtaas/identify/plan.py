@@ -180,15 +180,41 @@ def command_table(exp: Experiment, sample_time: float) -> tuple[np.ndarray, np.n
 
 
 def command_csv(exp: Experiment, sample_time: float) -> str:
-    """The PLC's command table: ``t`` [s] and per cylinder ``<cyl>_u`` [V] or ``hold``
-    (the position controller holds the rod at ``<cyl>_hold`` [m]), one row per sample."""
+    """The PLC's command table, every cell a number, one row per sample: ``t`` [s] and per
+    cylinder ``<cyl>_u`` (the command to play [V]; 0 where the rod is held),
+    ``<cyl>_closed_loop`` (1: the position controller holds the rod at ``<cyl>_hold``, 0:
+    play ``<cyl>_u``) and ``<cyl>_hold`` (the hold position [m])."""
     t, u = command_table(exp, sample_time)
-    head = ",".join(["t"] + [f"{c}_{k}" for c in CYLINDERS for k in ("u", "hold")])
+    head = ",".join(["t"] + [f"{c}_{k}" for c in CYLINDERS for k in ("u", "closed_loop", "hold")])
     rows = [head]
     for ti, ui in zip(t, u):
-        cell = "hold" if np.isnan(ui) else f"{ui:.6g}"
-        rows.append(f"{ti:.6f}," + ",".join(f"{cell},{exp.hold:g}" for _ in CYLINDERS))
+        held = np.isnan(ui)
+        cells = f"{0.0 if held else ui:.6g},{int(held)},{exp.hold:g}"
+        rows.append(f"{ti:.6f}," + ",".join(cells for _ in CYLINDERS))
     return "\n".join(rows) + "\n"
+
+
+def segment_outcomes(result) -> list[dict]:
+    """What each open-loop segment of a run (:class:`dtaas.simulate.Result` of a scenario
+    with ``[[open_loop]]``) did: ``start``, ``stop`` [s] and per cylinder it commands
+    (``cylinders``) the ``lowest`` and ``highest`` true rod position over its span [m] and
+    ``ended_s``, the sample [s] at which the measured position left its ``safe_stroke`` and
+    ended it early (None: played to its stop), as the compiled loop ends it."""
+    segment, _, safe = result.scenario.open_loop_samples(result.t)
+    out = []
+    for j, seg in enumerate(result.scenario.open_loop):
+        cylinders = {}
+        for i, cyl in enumerate(CYLINDERS):
+            on = segment[:, i] == j + 1
+            if not on.any():
+                continue
+            x, meas = result.x[on, i], result.x_meas[on, i]
+            left = np.flatnonzero((meas < safe[j, 0]) | (meas > safe[j, 1]))
+            cylinders[cyl] = {"lowest": float(x.min()), "highest": float(x.max()),
+                              "ended_s": float(result.t[on][left[0]]) if left.size else None}
+        out.append({"start": seg.start, "stop": seg.stop, "safe_stroke": seg.safe_stroke,
+                    "cylinders": cylinders})
+    return out
 
 
 def stroke_check(files: list, plants: list[Params], progress=None) -> list[dict]:
@@ -204,11 +230,8 @@ def stroke_check(files: list, plants: list[Params], progress=None) -> list[dict]
             sc = load_scenario(path, plant)
             r = simulate(sc, sc.controller or HOLD_CONTROLLER, params=plant, seed=0)
             lo, hi = min(lo, float(r.x.min())), max(hi, float(r.x.max()))
-            segment, _, safe = sc.open_loop_samples(r.t)
-            playing = segment > 0
-            bounds = safe[np.maximum(segment, 1) - 1]            # (N, 2, 2)
-            out = (r.x_meas < bounds[..., 0]) | (r.x_meas > bounds[..., 1])
-            early += int(np.any(playing & out))
+            early += int(any(c["ended_s"] is not None for seg in segment_outcomes(r)
+                             for c in seg["cylinders"].values()))
             done += 1
             if progress:
                 progress(done, len(files) * len(plants))

@@ -60,10 +60,21 @@ def _table(head: list[str], rows: list[list[str]]) -> list[str]:
             *("| " + " | ".join(r) + " |" for r in rows)]
 
 
-def write_fit_report(folder: Path, fit: Fit, prior: Params, logs, names: list[str],
-                     params_name: str, command: str) -> list[str]:
-    """Write ``fit-report.md`` and ``fit-<log>.png`` per log into ``folder``; the names."""
+def report_files(out: Path, names: list[str]) -> list[Path]:
+    """The files written beside the fitted ``--params`` file ``out``: its report
+    ``<stem>-report.md``, then ``<stem>-<log>.png`` per log name (``fit.toml``:
+    ``fit-report.md``, ``fit-<log>.png``)."""
+    figures = [f"{out.stem}-" + Path(name).with_suffix("").as_posix().strip("/.")
+               .replace("/", "-") + ".png" for name in names]
+    return [out.with_name(name) for name in [f"{out.stem}-report.md", *figures]]
+
+
+def write_fit_report(out: Path, fit: Fit, prior: Params, logs, names: list[str],
+                     command: str) -> list[str]:
+    """Write the report and figures of :func:`report_files` beside the fitted ``--params``
+    file ``out``, with a section per log named by ``names``; the file names."""
     from ..plotting import save
+    report, *figures = report_files(out, names)
     rows = []
     for e in fit.estimates:
         p = parameter(e.name)
@@ -79,7 +90,7 @@ def write_fit_report(folder: Path, fit: Fit, prior: Params, logs, names: list[st
                          "-", "-", f"not identifiable: {e.reason}"])
     sx, sp = noise_levels(prior)
     warning = [f"**WARNING: {fit.warning()}.**", ""] if not fit.converged else []
-    lines = [f"# Identification: {params_name}", "", *warning, f"Command: `{command}`", "",
+    lines = [f"# Identification: {out.name}", "", *warning, f"Command: `{command}`", "",
              f"{len(logs)} log(s), {sum(len(lg.t) for lg in logs)} samples; shooting windows "
              f"of {fit.window:g} s at least (up to {LONGEST_WINDOW:g} s), each started from the "
              f"measured state; residuals weighted by the sensor noise ({sx * 1e6:.3g} um, "
@@ -101,18 +112,15 @@ def write_fit_report(folder: Path, fit: Fit, prior: Params, logs, names: list[st
              f"{fit.rms:.3g} ({'converged' if fit.converged else 'NOT CONVERGED'}: at most "
              f"{CONVERGED_RMS:g}).",
              "", "NRMSE (RMSE over the range of the measured signal) per log:", ""]
-    written = ["fit-report.md"]
-    for log, name, sim, meas in zip(logs, names, fit.simulated, fit.measured):
+    for log, name, sim, meas, png in zip(logs, names, fit.simulated, fit.measured, figures):
         lines += [f"### {name}", "", *_table(["cylinder", "position", "cap pressure",
                                               "rod pressure"], nrmse_rows(nrmse(sim, meas))),
                   ""]
-        png = "fit-" + Path(name).with_suffix("").as_posix().strip("/.").replace("/", "-") + ".png"
         win = windows(log, fit.window, LONGEST_WINDOW, sx, sp)
         save(comparison_figure(log.t, sim, meas, win.start,
                                f"{name}: measured and fitted model (re-initialised at the grey "
-                               f"lines)"), folder / png)
-        lines += [f"![{name}]({png})", ""]
-        written.append(png)
-    (folder / "fit-report.md").write_text("\n".join(lines), encoding="utf-8")
-    return written
+                               f"lines)"), png)
+        lines += [f"![{name}]({png.name})", ""]
+    report.write_text("\n".join(lines), encoding="utf-8")
+    return [report.name, *(png.name for png in figures)]
 

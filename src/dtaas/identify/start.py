@@ -45,9 +45,10 @@ NEAREST = 3              # moving levels nearest to 0 V the breakpoints are extr
 STRIBECK_MULTIPLE = 3.0  # friction from speeds beyond this many Stribeck velocities
 
 
-def _levels(log, i: int, shortest: int) -> list[tuple[float, float, float, float]]:
+def held_levels(log, i: int) -> list[tuple[float, float, float, float]]:
     """(u [V], v [m/s], p1 [Pa], p2 [Pa]) of cylinder ``i`` at every non-zero command held
-    ``shortest`` samples or longer, over the level's tail."""
+    :data:`SHORTEST_LEVEL` or longer (an open-loop level), over the level's tail."""
+    shortest = max(int(round(SHORTEST_LEVEL / log.sample_time)), 10)
     u = log.u[:, i]
     edges = np.flatnonzero(np.diff(u) != 0.0) + 1
     starts, stops = np.r_[0, edges], np.r_[edges, len(u)]
@@ -92,9 +93,8 @@ def initial_values(logs, prior: Params) -> dict[str, float]:
     a1, a2, limit, p_cr = c.area_cap, c.area_rod, v.command_limit, v.transition_pressure
     rows = []
     for log in logs:
-        shortest = max(int(round(SHORTEST_LEVEL / log.sample_time)), 10)
         for i in range(2):
-            rows += [(i, *r) for r in _levels(log, i, shortest)]
+            rows += [(i, *r) for r in held_levels(log, i)]
     out: dict[str, float] = {}
     lvl = np.array(rows, dtype=float).reshape(-1, 5)
     cyl, u, speed, p1, p2 = lvl.T

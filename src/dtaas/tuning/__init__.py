@@ -32,8 +32,10 @@ The method (docs/tuning.md):
   plants with the most valve flow per newton of Coulomb friction).
 
 ``dtaas tune --out PATH`` tunes and writes a gain file (:func:`tune_all`,
-:func:`write_tuned_set`); ``python -m dtaas.tuning --ablation JSON`` tunes the ablation
-variants, ``--verify-report GAINS`` and ``--report`` print the tables of docs/tuning.md.
+:func:`write_tuned_set`: only if every tuned controller meets every constraint, unless asked
+to write it marked as not meeting them, :data:`NOT_MET`); ``python -m dtaas.tuning
+--ablation JSON`` tunes the ablation variants, ``--verify-report GAINS`` and ``--report``
+print the tables of docs/tuning.md.
 
 Modules, each with one concern: :mod:`.setup` (limits, budget, search space, variants),
 :mod:`.scenarios` (tuning scenarios, detuned and drawn plants), :mod:`.objective` (margins,
@@ -50,13 +52,14 @@ from .setup import (CHATTER_MAX_V, CONTROLLERS, DEFAULT_BUDGET, DEFAULT_SEED, DE
                     INFEASIBLE_BASE, PENALTY_WEIGHT, PM_MIN_DEG, POPULATION, ROBUST_CHATTER_MAX_V,
                     ROBUST_DRAWS, ROBUST_PLANTS, ROBUST_SCENARIOS, SEARCH_SPACE, SETTLE_BAND_M,
                     SURFACE_POINTS, TAIL_DRAW, TAIL_PLANTS, TAIL_POOL, TAIL_SCENARIOS, TIED,
-                    VARIANTS)
+                    VARIANTS, evaluations, generations)
 from .scenarios import (ENDS_IN_HOLD, TUNING_SCENARIOS, detuned_params, flow_per_friction,
                         robust_params, tail_params, tuning_scenarios)
 from .objective import (Evaluation, PointMargins, RunSummary, design_margins, evaluate, file_keys,
                         free_values, gain_values, paper_set, run_summary)
 from .search import (initial_population, round_gains, tune, tune_all)
-from .files import (Verification, gain_file_text, header_lines, verify, write_gain_file,
+from .files import (NOT_MET, ConstraintsNotMet, Verification, constraints_not_met,
+                    gain_file_text, header_lines, verify, violation_text, write_gain_file,
                     write_tuned_set)
 from .report import (RANKED_SCENARIOS, ablation_entries, comparison, markdown_table, ranking,
                      report_markdown, scenario_metrics, seed_robustness, variant_gains,
@@ -68,12 +71,13 @@ __all__ = [
     "INFEASIBLE_BASE", "PENALTY_WEIGHT", "PM_MIN_DEG", "POPULATION", "ROBUST_CHATTER_MAX_V",
     "ROBUST_DRAWS", "ROBUST_PLANTS", "ROBUST_SCENARIOS", "SEARCH_SPACE",
     "SETTLE_BAND_M", "SURFACE_POINTS", "TAIL_DRAW", "TAIL_PLANTS", "TAIL_POOL", "TAIL_SCENARIOS",
-    "TIED", "VARIANTS", "ENDS_IN_HOLD", "TUNING_SCENARIOS", "detuned_params",
-    "flow_per_friction", "robust_params", "tail_params", "tuning_scenarios", "Evaluation",
-    "PointMargins", "RunSummary",
+    "TIED", "VARIANTS", "evaluations", "generations", "ENDS_IN_HOLD", "TUNING_SCENARIOS",
+    "detuned_params", "flow_per_friction", "robust_params", "tail_params", "tuning_scenarios",
+    "Evaluation", "PointMargins", "RunSummary",
     "design_margins", "evaluate", "file_keys", "free_values", "gain_values", "paper_set",
-    "run_summary", "initial_population", "round_gains", "tune", "tune_all", "Verification",
-    "gain_file_text", "header_lines", "verify", "write_gain_file", "write_tuned_set",
+    "run_summary", "initial_population", "round_gains", "tune", "tune_all", "NOT_MET",
+    "ConstraintsNotMet", "Verification", "constraints_not_met", "gain_file_text",
+    "header_lines", "verify", "violation_text", "write_gain_file", "write_tuned_set",
     "RANKED_SCENARIOS", "ablation_entries", "comparison", "markdown_table", "ranking",
     "report_markdown", "scenario_metrics", "seed_robustness", "variant_gains",
     "verification_markdown"]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import datetime
 import json
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -12,9 +13,10 @@ from typing import Any
 from ..control.gains import SCHEMA, GainSet, load_gains
 from ..control.plugins import resolve
 from ..errors import InputError
-from ..params import Params
+from ..params import Params, read_toml
+from . import setup
 from .setup import (CHATTER_MAX_V, CONTROLLERS, DEFAULT_SEED, DETUNED_MAX_ALLOW_M,
-                    DETUNED_MAX_RATIO, FIXED_NOTES, GM_MIN_DB, PM_MIN_DEG, POPULATION,
+                    DETUNED_MAX_RATIO, FIXED_NOTES, GM_MIN_DB, PM_MIN_DEG,
                     ROBUST_CHATTER_MAX_V, ROBUST_DRAWS, ROBUST_PLANTS, ROBUST_SCENARIOS,
                     TAIL_DRAW, TAIL_PLANTS, TAIL_POOL, TAIL_SCENARIOS)
 from .scenarios import TUNING_SCENARIOS
@@ -84,25 +86,86 @@ def write_gain_file(path: str | Path, values: dict[str, dict[str, Any]], header:
     return path
 
 
+# The mark of a gain file whose tuned gains do not meet every constraint (written only when
+# asked for: allow_violations, CLI --allow-violations): its method text ends in NOT_MET and,
+# per such controller, "<controller> [<constraint>, ...]", "; " between them. dtaas export
+# reads it (constraints_not_met) and refuses those gains unless told to accept them.
+NOT_MET = "constraints NOT met by: "
+
+
+class ConstraintsNotMet(Exception):
+    """Tuned gains that do not meet every constraint: nothing written. ``violated``:
+    ``{controller: [constraint, ...]}`` (the keys of :attr:`Evaluation.violations`)."""
+
+    def __init__(self, path: Path, violated: dict[str, list[str]]) -> None:
+        self.path, self.violated = path, violated
+        super().__init__(f"gain file {path}: not written; the tuned gains do not meet every "
+                         f"constraint ({violation_text(violated, 4)}); pass allow_violations=True "
+                         f"(CLI: --allow-violations) to write them marked as such")
+
+
+def violation_text(violated: dict[str, list[str]], most: int | None = None) -> str:
+    """``asmc [phase margin, gain margin]; pid [...]``: the constraints each controller
+    misses, as the mark (:data:`NOT_MET`) writes them; with ``most``, at most that many per
+    controller and how many more (for a one-line message)."""
+    def listed(v: list[str]) -> str:
+        if most is None or len(v) <= most:
+            return ", ".join(v)
+        return f"{', '.join(v[:most])} and {len(v) - most} more"
+    return "; ".join(f"{c} [{listed(v)}]" for c, v in violated.items())
+
+
+def constraints_not_met(path: str | Path) -> dict[str, list[str]]:
+    """``{controller: [constraint, ...]}``: the tuned gains a gain file is marked as missing
+    constraints (:data:`NOT_MET` in its method text); empty for a file without the mark."""
+    method = read_toml(Path(path), "gain").get("method", "")
+    _, mark, marked = method.rpartition(NOT_MET)
+    return {c: v.split(", ") for c, v in re.findall(r"(\S+) \[([^\]]*)\]", marked)} \
+        if mark else {}
+
+
 def write_tuned_set(path: str | Path, values: dict[str, dict[str, Any]], *, budget: int,
                     seed: int, command: str, params: Params | None = None,
                     design: Params | None = None, overwrite: bool = False,
-                    tuned: tuple[str, ...] = CONTROLLERS) -> Path:
+                    tuned: tuple[str, ...] = CONTROLLERS,
+                    allow_violations: bool = False) -> Path:
     """Verify a tuned gain table and write it as a gain file whose header states the method,
     the constraints met and ``command``, the command that regenerates it; the keys of the
-    ``tuned`` controllers are marked tuned, the others fixed."""
+    ``tuned`` controllers are marked tuned, the others fixed.
+
+    If a ``tuned`` controller's gains miss a constraint, :class:`ConstraintsNotMet` is raised
+    and nothing is written, unless ``allow_violations``: then the file is written with a
+    header that says so and the mark :data:`NOT_MET` in its method text.
+    """
+    path = Path(path)
     plugins = tuple(c for c in values if c not in SCHEMA)
     ver = verify(GainSet("tuned", values), (*CONTROLLERS, *plugins), seed=seed, params=params,
                  design=design)
-    return write_gain_file(path, values, header_lines(budget, seed, ver, command),
-                           tuned={c: file_keys(c) for c in tuned},
-                           description="tuned gains: one method, same effort and constraints "
-                                       "for every controller (docs/tuning.md)",
-                           method=f"differential evolution, {budget} evaluations per "
-                                  f"controller, seed {seed}, constraints PM>=45 deg, GM>=6 dB "
-                                  f"on the linearised truth model, chattering<=0.05 V/sample, "
-                                  f"no limit cycle, detuned- and drawn-plant checks",
-                           overwrite=overwrite)
+    violated = {c: list(ver[c].evaluation.violations) for c in tuned
+                if not ver[c].evaluation.feasible}
+    if violated and not allow_violations:
+        raise ConstraintsNotMet(path, violated)
+    spent, note = _evaluations(budget)
+    method = (f"differential evolution, {spent} evaluations per controller{note}, seed {seed}, "
+              f"constraints PM>=45 deg, GM>=6 dB on the linearised truth model, "
+              f"chattering<=0.05 V/sample, no limit cycle, detuned- and drawn-plant checks")
+    description = ("tuned gains: one method, same effort and constraints for every controller "
+                   "(docs/tuning.md)")
+    if violated:
+        method += f"; {NOT_MET}{violation_text(violated)}"
+        description = (f"tuned gains that do NOT meet their constraints ({', '.join(violated)}; "
+                       f"written with --allow-violations; docs/tuning.md)")
+    return write_gain_file(path, values, header_lines(budget, seed, ver, command, tuned),
+                           tuned={c: file_keys(c) for c in tuned}, description=description,
+                           method=method, overwrite=overwrite)
+
+
+def _evaluations(budget: int) -> tuple[int, str]:
+    """The cost evaluations per controller the search spends of ``budget``
+    (:func:`.setup.evaluations`), and a note naming the budget if that is not all of it."""
+    spent = setup.evaluations(budget)
+    return spent, "" if spent == budget else (
+        f" (budget {budget}, spent in whole generations of {setup.POPULATION})")
 
 
 # ------------------------------------------------------------------------ verification
@@ -130,18 +193,29 @@ def verify(gains: GainSet | str = "tuned", controllers: tuple[str, ...] = CONTRO
 
 
 def header_lines(budget: int, seed: int, verification: dict[str, Verification],
-                 command: str) -> list[str]:
+                 command: str, tuned: tuple[str, ...] = CONTROLLERS) -> list[str]:
+    """The header of a tuned gain file: the method, the command, and whether the ``tuned``
+    controllers meet every constraint (the others keep the paper set's gains)."""
+    bad = [c for c in tuned if not verification[c].evaluation.feasible]
+    kept = [c for c in verification if c not in tuned]
+    if bad:
+        lead = f"Constraints, NOT MET by {', '.join(bad)} (written with --allow-violations):"
+    else:
+        lead = "Constraints met" + (f" by the tuned {', '.join(tuned)}:" if kept else ":")
+    spent, note = _evaluations(budget)
     lines = [
         "Tuned gains: every controller tuned by the same method, effort and constraints",
         "(docs/tuning.md; dtaas.tuning).",
-        f"Method: differential evolution (best1bin, population {POPULATION}, seed {seed}), "
-        f"{POPULATION * (budget // POPULATION)} cost",
-        "evaluations per controller; cost = mean ln(MAE / 1 mm) over the tuning scenarios "
-        f"{', '.join(TUNING_SCENARIOS)}",
+        *([f"WARNING: the tuned {', '.join(bad)} gains do NOT meet every constraint (listed "
+           f"below); dtaas export refuses them without --accept-violations."] if bad else []),
+        f"Method: differential evolution (best1bin, population {setup.POPULATION}, seed "
+        f"{seed}), {spent} cost",
+        f"evaluations per controller{note}; cost = mean ln(MAE / 1 mm) over the tuning "
+        f"scenarios {', '.join(TUNING_SCENARIOS)}",
         "(none of them a built-in scenario) and both cylinders; constraints as penalties.",
         f"Regenerate: {command}",
         f"Date: {datetime.date.today().isoformat()}",
-        f"Constraints met: stable, PM >= {PM_MIN_DEG:g} deg and GM >= {GM_MIN_DB:g} dB on the "
+        f"{lead} stable, PM >= {PM_MIN_DEG:g} deg and GM >= {GM_MIN_DB:g} dB on the "
         "linearised truth model (dtaas.linear:",
         "both cylinders extending and retracting, at a hold and moving; SMC, ASMC: every slope "
         "of the reaching terms",
@@ -158,12 +232,17 @@ def header_lines(budget: int, seed: int, verification: dict[str, Verification],
         f"no limit cycle, chattering <= {ROBUST_CHATTER_MAX_V:g} V/sample.",
     ]
     for c, v in verification.items():
-        m = v.evaluation.margins
+        ev, m = v.evaluation, v.evaluation.margins
         margins = (f"PM {m.phase_margin_deg:.1f} deg, GM {m.gain_margin_db:.1f} dB, crossover "
                    f"{m.crossover_rad_s:.1f} rad/s" if v.per_point else
                    "margins not checked (a Python plugin cannot be linearised)")
+        if c in kept:
+            status = (f"not tuned (the paper set's gains), constraints "
+                      f"{'met' if ev.feasible else 'not met'}")
+        else:
+            status = ("constraints met" if ev.feasible else
+                      f"constraints NOT MET: {', '.join(ev.violations)}")
         lines.append(f"  {c}: {margins}, max chattering "
-                     f"{max(max(p) for p in v.evaluation.chattering_v.values()):.4f} V, "
-                     f"constraints {'met' if v.evaluation.feasible else 'VIOLATED'}")
+                     f"{max(max(p) for p in ev.chattering_v.values()):.4f} V, {status}")
     lines.append("Fixed (not tuned): " + "; ".join(f"{c}: {n}" for c, n in FIXED_NOTES.items()))
     return lines

@@ -10,7 +10,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ..batch import _context, _reuse_freed_memory, dask_client
+from ..batch import _context, _quiet_start, _start_worker, dask_client
 from ..params import Params
 from . import setup
 from ..control.plugins import register, registered_refs
@@ -78,7 +78,8 @@ class _PoolMap:
     (``Pool.map``'s default) leave a core idle at the end of a generation."""
 
     def __init__(self, workers: int) -> None:
-        self.pool = _context(None).Pool(workers, initializer=_reuse_freed_memory)
+        with _quiet_start():         # Ctrl-C: the main process stops the pool (terminate)
+            self.pool = _context(None).Pool(workers, initializer=_start_worker)
 
     def __call__(self, func, items) -> list:
         return self.pool.map(func, items, chunksize=1)
@@ -116,8 +117,8 @@ def tune(controller: str, budget: int = DEFAULT_BUDGET, seed: int = DEFAULT_SEED
     model).
 
     Differential evolution, ``best1bin``, mutation (0.5, 1), recombination 0.7, population
-    :data:`POPULATION`, ``budget // POPULATION - 1`` generations after the initial population
-    (so exactly ``POPULATION * (budget // POPULATION)`` cost evaluations), no polish.
+    :data:`POPULATION`, :func:`~.setup.generations` after the initial population (so exactly
+    :func:`~.setup.evaluations` of ``budget``: whole generations), no polish.
     ``progress`` receives one line per generation, ``on_generation(controller, generation,
     generations, best cost)`` the same as numbers (a progress bar). ``params``: the plant
     tuned for (default: nominal); ``design``: what the controllers believe (default: the
@@ -127,7 +128,7 @@ def tune(controller: str, budget: int = DEFAULT_BUDGET, seed: int = DEFAULT_SEED
     from scipy.optimize import differential_evolution
     variant_of(controller)                   # an unknown name: one line
     population = setup.POPULATION
-    generations = max(budget // population - 1, 0)
+    generations = setup.generations(budget)
     t0 = time.monotonic()
     gen = [0]
 

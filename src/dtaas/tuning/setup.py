@@ -53,6 +53,19 @@ POPULATION = 24
 DEFAULT_BUDGET = 1440      # cost evaluations per controller (population x generations)
 DEFAULT_SEED = 1
 
+
+def generations(budget: int) -> int:
+    """Generations after the initial population that a budget of cost evaluations per
+    controller buys: whole generations of :data:`POPULATION` (none below two of them)."""
+    return max(budget // POPULATION - 1, 0)
+
+
+def evaluations(budget: int) -> int:
+    """The cost evaluations per controller that the search spends of ``budget``: the initial
+    population and :func:`generations` more, a multiple of :data:`POPULATION` (the checks of
+    the rounded final members come on top)."""
+    return POPULATION * (generations(budget) + 1)
+
 # --- search space: (key, low, high, log) in the gain file's units ---------------------------
 SEARCH_SPACE: dict[str, tuple[tuple[str, float, float, bool], ...]] = {
     "pid": (("kp", 0.02, 20.0, True),                  # V/mm
