@@ -96,7 +96,8 @@ def test_export_refuses_marked_gains_in_one_line_unless_told(violating, tmp_path
     gains = violating[2]
     missed = T.constraints_not_met(gains)["asmc"]
     out = tmp_path / "plc"
-    args = ["export", "plc", "--controller", "asmc", "--gains", str(gains), "--out", str(out)]
+    args = ["export", "plc", "--controller", "asmc", "--gains", str(gains), "--cpu", "1516",
+            "--out", str(out)]            # 25 nodes: within the cycle share on a 1516 only
     assert main(args) == 2
     err = _lines(capsys.readouterr().err)
     assert len(err) == 1 and err[0].startswith(f"dtaas: error: gain file {gains}: ")
