@@ -111,6 +111,11 @@ def test_run_and_compare_take_upper_case_names(tmp_path):
     assert (tmp_path / "c" / "log-asmc.csv").is_file()
 
 
+def test_export_takes_an_upper_case_name(tmp_path):
+    assert main(["export", "c", "--controller", "PID", "--out", str(tmp_path / "x")]) == 0
+    assert (tmp_path / "x" / "dtaas_pid.c").is_file()
+
+
 def test_an_unknown_name_says_names_are_taken_in_any_case(tmp_path, capsys):
     assert main(["compare", "step", "--controllers", "pid,LQR", "--out",
                  str(tmp_path / "c")]) == 2

@@ -652,8 +652,9 @@ def margins(controllers: str, design_file, out: Path, params_file, gains: str,
 
 @cli.command(name="export")
 @click.argument("target", type=click.Choice(("plc", "c", "fmu")))
-@click.option("--controller", type=click.Choice(tuple(KINDS)), required=True,
-              help="The controller of one cylinder (the rig runs two instances).")
+@click.option("--controller", type=click.Choice(tuple(KINDS), case_sensitive=False),
+              required=True,
+              help="The controller of one cylinder (the rig runs two instances; any case).")
 @click.option("--dialect", type=click.Choice(("iec", "scl")), default="iec", show_default=True,
               help="plc only: IEC 61131-3 ST (CODESYS, TwinCAT) or a TIA Portal external "
                    "source.")
