@@ -32,7 +32,7 @@ from dtaas.export import exported_law, header, write_export
 from dtaas.export.budget import CPUS, PRICE, priced, worst_update
 from dtaas.export.st import structured_text
 from dtaas.export.st_runner import StProgram
-from dtaas.export.verify import StStepper, record
+from dtaas.export.verify import C_FLAGS, StStepper, record
 
 CYCLE_S = 1e-3
 CAPS = (1, 2, 3, 4, 5, 10, 15, 20, 25, 30, 40)
@@ -84,8 +84,8 @@ int main(void) {{
     return 0;
 }}
 """)
-    subprocess.run(["gcc", "-std=c99", "-O2", "-ffp-contract=off", "-o", "bench", "bench.c",
-                    f"{px}.c", "-lm"], cwd=folder, check=True)
+    subprocess.run(["gcc", *C_FLAGS, "-o", "bench", "bench.c", f"{px}.c", "-lm"], cwd=folder,
+                   check=True)
     out = subprocess.run(["./bench"], cwd=folder, capture_output=True, text=True, check=True)
     return float(out.stdout.split()[0])
 

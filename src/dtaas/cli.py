@@ -693,8 +693,7 @@ def export(target: str, controller: str, dialect: str, out: Path, accept_violati
     design = load_params(design_file)
     gain_set = load_gains(gains)
     check_gain_file(gains, controller, accept_violations)
-    existed = out.exists()
-    folder = OutputFolder(out, overwrite)
+    folder = OutputFolder(out, overwrite)      # a new folder left empty is removed again
     if target == "fmu":
         _progress("building the FMU (CMake and the C compiler) ...")
     try:
@@ -703,11 +702,7 @@ def export(target: str, controller: str, dialect: str, out: Path, accept_violati
                                  design=str(design_file or "nominal"), verify=not no_verify,
                                  cpu=cpu, cycle_share=cycle_share / 100.0,
                                  over_budget=over_budget, progress=_progress)
-    except (VerificationError, InputError, SimulationError) as err:
-        if not existed and out.is_dir() and not any(out.iterdir()):
-            out.rmdir()                                 # refused or failed: no empty folder
-        if not isinstance(err, VerificationError):
-            raise
+    except VerificationError as err:
         click.echo(f"dtaas: error: {err}; exit code {EXPORT_NOT_VERIFIED}", err=True)
         return EXPORT_NOT_VERIFIED
     if done.price is not None:

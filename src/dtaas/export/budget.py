@@ -74,9 +74,6 @@ def worst_inputs(params: Params) -> dict[str, float]:
                 velocity_ref=0.0)
 
 
-INPUTS = worst_inputs(Params())
-
-
 def worst_update(program, controller: str, cap: int, params: Params) -> dict[str, int]:
     """Operation counts of the worst-case update of ``program``'s block (its parameters at
     their exported values): the tracking supervision's look falls on this sample; for the
@@ -103,6 +100,12 @@ def worst_update(program, controller: str, cap: int, params: Params) -> dict[str
     return {k: v - before.get(k, 0) for k, v in inst.ops.items() if v - before.get(k, 0)}
 
 
+def cycle_share(one_cylinder_s: float, cycle_s: float) -> float:
+    """The share of the cycle ``cycle_s`` [s] that :data:`CYLINDERS` updates of
+    ``one_cylinder_s`` [s] each take."""
+    return CYLINDERS * one_cylinder_s / cycle_s
+
+
 @dataclass(frozen=True)
 class Price:
     """One cylinder's worst-case update on ``cpu`` against the cycle share allowed."""
@@ -118,7 +121,7 @@ class Price:
     @property
     def cycle_share(self) -> float:
         """The share of the cycle that the two cylinders' worst-case updates take."""
-        return CYLINDERS * self.one_cylinder_s / self.cycle_s
+        return cycle_share(self.one_cylinder_s, self.cycle_s)
 
     @property
     def fits(self) -> bool:
@@ -157,8 +160,8 @@ def price_law(law: Law, program, params: Params, cpu: str = DEFAULT_CPU,
         cap = int(next(f.value for f in law.params if f.name == "max_nodes"))
     ops = worst_update(program, law.controller, cap, params)
 
-    def fits(t: float) -> bool:                 # as Price.fits
-        return CYLINDERS * t / law.sample_time <= share
+    def fits(t: float) -> bool:
+        return cycle_share(t, law.sample_time) <= share
 
     fitting_nodes = None
     if law.controller == "asmc" and not fits(priced(ops, cpu)):

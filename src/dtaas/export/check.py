@@ -29,16 +29,15 @@ from ..control.gains import GainSet
 from ..errors import InputError
 from ..params import Params
 from .lower import Law
-from .verify import (Comparison, CStepper, FmuStepper, Recording, Stepper, StStepper,
+from .verify import (C_FLAGS, Comparison, CStepper, FmuStepper, Recording, Stepper, StStepper,
                      build_c_library, compare, record, replayed, with_bad_samples)
 
 SEQUENCE = "export-check"
-C_FLAGS = "gcc -std=c99 -O2 -ffp-contract=off"     # verify.build_c_library's
 # what was run, by form, as the header says it
 FORMS = {"iec": "the .st text executed by dtaas.export.st_runner (LREAL as IEEE double)",
          "scl": "the .scl text mapped back to IEC (dtaas.export.scl.to_iec) and executed by "
                 "dtaas.export.st_runner (LREAL as IEEE double)",
-         "c": f"the C compiled ({C_FLAGS}) and called through ctypes",
+         "c": f"the C compiled (gcc {' '.join(C_FLAGS)}) and called through ctypes",
          "fmu": "the FMU's own binary stepped with FMPy"}
 
 

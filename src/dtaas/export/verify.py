@@ -153,6 +153,9 @@ class ReferenceStepper:
 
 
 # --- the C export through ctypes -----------------------------------------------------------
+C_FLAGS = ("-std=c99", "-O2", "-ffp-contract=off")   # no fused multiply-adds: the same bits
+
+
 def build_c_library(directory: Path, controller: str) -> Path:
     """Compile ``dtaas_<controller>.c`` in ``directory`` into a shared library (gcc or cc,
     ``-std=c99 -O2``, no contraction into fused multiply-adds)."""
@@ -163,8 +166,7 @@ def build_c_library(directory: Path, controller: str) -> Path:
     # named by content: a process cannot load two libraries from one path (dlopen caches it)
     digest = hashlib.sha256(src.read_bytes()).hexdigest()[:12]
     lib = Path(directory) / f"libdtaas_{controller}-{digest}.so"
-    cmd = [cc, "-std=c99", "-O2", "-ffp-contract=off", "-fPIC", "-shared", "-o", str(lib),
-           str(src), "-lm"]
+    cmd = [cc, *C_FLAGS, "-fPIC", "-shared", "-o", str(lib), str(src), "-lm"]
     done = subprocess.run(cmd, capture_output=True, text=True)
     if done.returncode:
         raise InputError(f"{cc} failed on {src.name}: {done.stderr.strip().splitlines()[0]}")
