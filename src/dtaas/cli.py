@@ -28,8 +28,8 @@ from .batch import DRAWS
 from .errors import InputError, SimulationError
 from .experiment import (CONTROLLERS, FAULT_MEANING, Inputs, OutputFolder,
                          check_trajectory_format, comparison_table, describe_inputs,
-                         fault_lines, integrator_text, log_names, make_folders,
-                         metrics_document, open_loop_table, remove_empty, run_controllers,
+                         fault_lines, integrator_text, log_names, metrics_document,
+                         open_loop_table, remove_empty, run_controllers, writable_folder,
                          write_scenario_files)
 from .params import Params, PlausibilityWarning, load_params
 from .scenario import builtin_names, load_scenario
@@ -442,7 +442,6 @@ def _check_out_file(out: Path, overwrite: bool, *beside: Path) -> list[Path]:
     unless ``overwrite``, none is a folder, and its folder is writable (created if missing,
     as ``run`` creates its ``--out`` folder). Returns the folders made, to remove if nothing
     gets written (:func:`dtaas.experiment.remove_empty`)."""
-    import os
     for target in (out, *beside):
         what = "" if target == out else f" {target}"
         if target.is_dir():
@@ -450,15 +449,7 @@ def _check_out_file(out: Path, overwrite: bool, *beside: Path) -> list[Path]:
         if target.exists() and not overwrite:
             raise InputError(f"--out {out}:{what} exists; choose another file or pass "
                              f"--overwrite")
-    try:
-        made = make_folders(out.parent)
-    except OSError as err:
-        raise InputError(f"--out {out}: cannot create the folder {out.parent} "
-                         f"({err.strerror})") from None
-    if not os.access(out.parent, os.W_OK):
-        remove_empty(made)
-        raise InputError(f"--out {out}: the folder {out.parent} is not writable")
-    return made
+    return writable_folder(out.parent, out)
 
 
 def _controller_list(text: str, built_in_only: str | None = None,

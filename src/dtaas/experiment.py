@@ -385,6 +385,21 @@ def remove_empty(made: list[Path]) -> None:
             return
 
 
+def writable_folder(folder: Path, out: Path) -> list[Path]:
+    """Make ``folder`` (and its missing parents) for the option ``--out out`` and check that
+    it can be written: a one-line InputError otherwise, with nothing made left behind.
+    Returns the folders made, for :func:`remove_empty`."""
+    try:
+        made = make_folders(folder)
+    except OSError as err:
+        raise InputError(f"--out {out}: cannot create the folder {folder} "
+                         f"({err.strerror})") from None
+    if not os.access(folder, os.W_OK):
+        remove_empty(made)
+        raise InputError(f"--out {out}: the folder {folder} is not writable")
+    return made
+
+
 class OutputFolder:
     """Stage files, then move them into ``path`` together (see the module docstring).
 
@@ -406,25 +421,14 @@ class OutputFolder:
             raise InputError(f"--out {self.path}: holds earlier results ({', '.join(earlier[:4])}"
                              f"{', ...' if len(earlier) > 4 else ''}); choose another folder "
                              f"or pass --overwrite")
-        self._create()
-        try:
-            if not os.access(self.path, os.W_OK):
-                raise InputError(f"--out {self.path}: the folder is not writable")
-        finally:
-            remove_empty(self._made)
+        remove_empty(writable_folder(self.path, self.path))
 
     def _earlier(self) -> list[str]:
         return sorted(p.name for p in self.path.iterdir() if not p.name.startswith("."))
 
-    def _create(self) -> None:
-        try:
-            self._made = make_folders(self.path)
-        except OSError as err:
-            raise InputError(f"--out {self.path}: cannot create the folder "
-                             f"({err.strerror})") from None
 
     def __enter__(self) -> Path:
-        self._create()
+        self._made = writable_folder(self.path, self.path)
         try:
             self._stage = Path(tempfile.mkdtemp(prefix=".partial-", dir=self.path))
         except OSError as err:
